@@ -263,3 +263,15 @@ def test_checks_answer_as_pybullet_after_a_rebuild(scene):
     scene._rebuild()  # what compaction does
     qs = np.random.default_rng(8).uniform(-math.pi, math.pi, (300, 6))
     assert _agree(scene, qs)[0] == 0
+
+
+def test_compiled_certificates_decide_most_planning_configurations(scene):
+    """The compiled certificates (``classify``) must decide most configurations an arm plans
+    through near HOME in a cluttered scene, or checks silently fall back to PyBullet: this
+    guards their coverage (answers are covered by the agreement tests above)."""
+    from dgbench.pipeline.sphere_kernel import UNDECIDED
+
+    scene.set_obstacles(inflated(load_setup("blocks_7_9").trials[0].obstacles, PLANNING_MARGIN))
+    qs = np.clip(HOME + np.random.default_rng(9).normal(0.0, 0.6, (2000, 6)), -math.pi, math.pi)
+    undecided = sum(scene.broad_phase.classify(q) == UNDECIDED for q in qs)
+    assert undecided / len(qs) < 0.15

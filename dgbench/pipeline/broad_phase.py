@@ -65,9 +65,14 @@ import numpy as np
 
 from ..kinematics import A2, A3, D1, D5, D6, JOINT_ORIGINS, LINK_NAMES, TOOL0_ORIGIN, _rpy_matrix
 from ..obstacle import Obstacle
+from . import sphere_kernel
 
 MARGIN = 0.002  # m per link, added to every sphere radius and plane gap (module docstring)
 GROUND_TOLERANCE = 1e-4  # m: a lowest vertex this close to z = 0 is left to PyBullet
+# m: a link vertex this deep inside an obstacle is a contact PyBullet reports (its shapes are
+# exact to 1e-6 m and report every overlap); 1 mm is 1000 times that
+CERTAIN_DEPTH = 0.001
+_KINDS = {"box": 0, "cylinder": 1, "trapezoid": 2}
 LOOSENESS = 0.004  # m: a hull is split until its balls stick out this little ...
 MOST_SPHERES = 4  # ... or it has this many (each costs in every check)
 # Frames that carry collision geometry, in the order of the frame stack.
@@ -200,6 +205,68 @@ def _directions(n: int = 64) -> np.ndarray:
 
 
 _DIRECTIONS = _directions()
+SEPARATING_FACES = 48  # a link's largest hull faces whose normals are tried as separating axes
+
+
+@functools.lru_cache(maxsize=256)  # a pure function of a link's vertices: a per-process memo
+def _hull_data(vertex_bytes: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray]:
+    """What the compiled certificates need of one link's hull: its faces, its points, the
+    directions tried as separating axes (the first ones face normals, how many) and the
+    hull's support along each."""
+    vertices = np.frombuffer(vertex_bytes).reshape(-1, 3)
+    points = _points_on_hull(vertices)
+    dirs, n_faces = _separating_directions(points)
+    out = _facets(vertices), points, dirs, n_faces, (points @ dirs.T).max(axis=0)
+    for a in (out[0], out[1], out[2], out[4]):
+        a.setflags(write=False)
+    return out
+
+
+FACE_POINTS = 64  # centres of a link's largest hull faces, tested for lying inside an obstacle
+
+
+def _facets(vertices: np.ndarray) -> np.ndarray:
+    """The hull's faces as rows (n, d): unit outward normal n, offset d (inside: n.x + d <= 0),
+    largest first (a point outside usually fails one of them early)."""
+    from scipy.spatial import ConvexHull
+
+    hull = ConvexHull(vertices)
+    tri = vertices[hull.simplices]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    return np.ascontiguousarray(hull.equations[np.argsort(-area, kind="stable")])
+
+
+def _points_on_hull(vertices: np.ndarray) -> np.ndarray:
+    """The hull's vertices, then the centres of its largest faces (points of the hull too:
+    one inside an obstacle shows a contact that no vertex shows, a box edge across a face)."""
+    from scipy.spatial import ConvexHull
+
+    hull = ConvexHull(vertices)
+    tri = vertices[hull.simplices]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    centres = tri.mean(axis=1)[np.argsort(-area, kind="stable")[:FACE_POINTS]]
+    return np.concatenate([vertices, centres])
+
+
+def _separating_directions(vertices: np.ndarray) -> tuple[np.ndarray, int]:
+    """Unit directions to try as separating axes, and how many of them come first as face
+    normals: the normals of the hull's largest faces (distinct ones, largest first), then
+    64 roughly uniform directions. The support along each is exact, so every direction
+    gives a valid certificate; these are the ones likely to separate."""
+    from scipy.spatial import ConvexHull
+
+    hull = ConvexHull(vertices)
+    tri = vertices[hull.simplices]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    faces: list[np.ndarray] = []
+    for i in np.argsort(-area, kind="stable"):
+        n = hull.equations[i, :3]
+        if all(float(n @ f) < 0.999 for f in faces):  # not within 2.6 degrees of one taken
+            faces.append(n)
+            if len(faces) == SEPARATING_FACES:
+                break
+    out = np.concatenate([np.array(faces).reshape(-1, 3), _DIRECTIONS])
+    return out / np.linalg.norm(out, axis=1, keepdims=True), len(faces)
 
 
 def _ball(points: np.ndarray, iterations: int = 64, sample: int = 4096) -> tuple[np.ndarray, float]:
@@ -317,6 +384,16 @@ def _obstacle_rows(obstacles: Sequence[Obstacle]) -> tuple[np.ndarray, np.ndarra
 
 
 def _support_table(u: np.ndarray, w: np.ndarray, m: int) -> list[float]:
+    """:func:`_table`, memoised per process (every planning scene builds the same tables)."""
+    return _memo_table(np.ascontiguousarray(u, dtype=float).tobytes(), np.ascontiguousarray(w, dtype=float).tobytes(), int(m))
+
+
+@functools.lru_cache(maxsize=64)  # a pure function of its arguments
+def _memo_table(u_bytes: bytes, w_bytes: bytes, m: int) -> list[float]:
+    return _table(np.frombuffer(u_bytes), np.frombuffer(w_bytes), m)
+
+
+def _table(u: np.ndarray, w: np.ndarray, m: int) -> list[float]:
     """Upper bounds on h(a) = max over points of (u sin a + w cos a), per cell of a.
 
     The points (u, w) in a plane turn with a; h is the support function of their hull in
@@ -478,6 +555,42 @@ class BroadPhase:
         self._self_starts = np.array(starts, dtype=int)
         self._self_ids = np.array(ids, dtype=int)  # the self pair of each group of sphere pairs
         self._self_r2 = (self.radius[self._self_a] + self.radius[self._self_b]) ** 2
+        # The compiled first test (:mod:`.sphere_kernel`) reads these.
+        self._k_centre = np.ascontiguousarray(self.centre)
+        self._k_frame = self.frame.astype(np.int64)
+        self._k_obs = np.arange(len(self.radius))[self._obs].astype(np.int64)
+        self._k_obs_link = self._obs_link.astype(np.int64)
+        self._k_obs_ground = self._ground_mask.copy()
+        self._k_link_frame = self.link_frame.astype(np.int64)
+        hulls = [_hull_data(np.ascontiguousarray(s.carried_vertices(), dtype=float).tobytes()) for s in shapes]
+        facets, points, dirs, n_faces, support = zip(*hulls)
+        self._k_fstart = np.cumsum([0] + [len(f) for f in facets]).astype(np.int64)
+        self._k_facets = np.ascontiguousarray(np.concatenate(facets))
+        self._k_vstart = np.cumsum([0] + [len(v) for v in points]).astype(np.int64)
+        self._k_verts = np.ascontiguousarray(np.concatenate(points))
+        self._k_dstart = np.cumsum([0] + [len(d) for d in dirs]).astype(np.int64)
+        self._k_dirs = np.ascontiguousarray(np.concatenate(dirs))
+        self._k_nfaces = np.array(n_faces, dtype=np.int64)
+        self._k_support = np.concatenate(support)
+        self._k_sphere_link = self.link.astype(np.int64)
+        self._k_table_frames = np.array(sorted(self._tables), dtype=np.int64)
+        self._k_tables = np.array([self._tables[f] for f in sorted(self._tables)], dtype=float).reshape(-1, _TABLE_SIZE)
+        self._k_pair_plane = np.full(len(self._self_a), -1, dtype=np.int64)  # the wrist frame of a (forearm, wrist) plane
+        ends = [*self._self_starts[1:].tolist(), len(self._self_a)]
+        for start, end, i in zip(self._self_starts.tolist(), ends, self._self_ids.tolist()):
+            fa, fb = self._self_frames[i]
+            if fa == _FOREARM and (fa, fb) in self._plane_pairs and fb in self._wrist_bottoms:
+                self._k_pair_plane[start:end] = fb
+        self._k_forearm_top = np.array(self._forearm_top if self._forearm_top is not None else [], dtype=float)
+        self._k_wrist_z = np.zeros(len(FRAMES))
+        self._k_wrist_table = np.full(len(FRAMES), -1, dtype=np.int64)
+        wrist_tables = []
+        for f, (z, table) in self._wrist_bottoms.items():
+            self._k_wrist_z[f] = z
+            if table is not None:
+                self._k_wrist_table[f] = len(wrist_tables)
+                wrist_tables.append(table)
+        self._k_wrist_tables = np.array(wrist_tables, dtype=float).reshape(-1, _TABLE_SIZE)
         self.set_obstacles(())
 
     # ------------------------------------------------------------------ obstacles
@@ -490,6 +603,8 @@ class BroadPhase:
         ground = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, _DEEP]])
         self._obs_h = np.concatenate([rows, ground])
         self._obs_half = np.concatenate([half, np.full((3, 1), _DEEP)])
+        self._k_obs_half = np.ascontiguousarray(self._obs_half[:, 0])
+        self._k_kinds = np.array([_KINDS[o.shape] for o in obstacles], dtype=np.int64)
 
     # ------------------------------------------------------------------ geometry
 
@@ -612,6 +727,17 @@ class BroadPhase:
         if not (ground or pairs or left):
             return True
         return Residual(pairs, tuple(sorted(left)), tuple(ground))
+
+    def classify(self, q: np.ndarray) -> int:
+        """:data:`~.sphere_kernel.FREE`, ``COLLIDING`` or ``UNDECIDED`` (ask :meth:`check`
+        and PyBullet), compiled: certificates that agree with PyBullet's answer."""
+        return sphere_kernel.classify(
+            q, sphere_kernel.CONSTANTS, self._k_centre, self._k_frame, self._k_obs, self._k_obs_link,
+            self._k_obs_ground, self._obs_r2, self._obs_h, self._k_obs_half, self._k_kinds, self._k_link_frame,
+            self._k_vstart, self._k_verts, self._k_dstart, self._k_dirs, self._k_support, self._k_nfaces, self._k_sphere_link, self._k_fstart, self._k_facets, self._self_a, self._self_b, self._self_r2, self._k_pair_plane,
+            self._k_table_frames, self._k_tables, self._above_base, self._k_forearm_top, self._k_wrist_z,
+            self._k_wrist_table, self._k_wrist_tables, 2 * self.margin, self.margin, CERTAIN_DEPTH, GROUND_TOLERANCE,
+        )
 
     def check(self, q, obstacle_test=None) -> bool | Residual:
         """One configuration (6,): True (certainly free), False (certainly colliding), or

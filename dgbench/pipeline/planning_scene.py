@@ -17,11 +17,13 @@ returns that memory.
 The ground is the plane z = 0 (``Robot.in_collision(check_ground=True)``); there is no
 ground body, conveyor or target object here unless passed as obstacles.
 
-A check first asks the numpy broad phase (:mod:`.broad_phase`: spheres and planes around
-the links against the obstacles' boxes, the ground and each other), which decides most
-configurations; PyBullet then makes only the tests of ``Robot.in_collision`` that the broad
-phase could not certify free (``Robot.in_collision_subset``, obstacle pairs first), so the
-answer is the same boolean as ``in_collision``'s, and the count of checks is unchanged.
+A check first asks the broad phase's compiled certificates (:meth:`BroadPhase.classify`,
+:mod:`.sphere_kernel`: spheres, planes, support planes and vertices of the links against the
+obstacles' boxes, the ground and each other), which decide most configurations in a few
+microseconds; then its numpy test (:mod:`.broad_phase`); PyBullet makes only the tests of
+``Robot.in_collision`` that neither could certify (``Robot.in_collision_subset``, obstacle
+pairs first), so the answer is the same boolean as ``in_collision``'s, and the count of
+checks is unchanged.
 A check certified by the broad phase leaves the arm in PyBullet where it was: nothing reads
 the scene's arm but the checks, which reset it.
 """
@@ -39,6 +41,7 @@ from ..obstacle import Obstacle
 from ..sim.bodies import create_obstacle
 from ..sim.robot import Robot
 from .broad_phase import BroadPhase, LinkShape
+from .sphere_kernel import FREE, UNDECIDED
 
 # Bodies created (since the last reset) after which the client is reset to return PyBullet's
 # leaked memory: 2000 bodies are about 7 MB; a rebuild costs about 40 ms.
@@ -178,6 +181,9 @@ class PlanningScene:
         q = np.asarray(q, dtype=float)
         if (q < JOINT_LOWER).any() or (q > JOINT_UPPER).any():
             return False
+        verdict = self.broad_phase.classify(q)
+        if verdict != UNDECIDED:
+            return verdict == FREE
         robot, bodies = self.robot, self._bodies
         tested = []  # PyBullet has the arm at q once it tested the obstacle pairs left
 
@@ -204,13 +210,20 @@ class PlanningScene:
         """Index of the first invalid row of ``qs`` (n, 6), or None; counts the checks made.
 
         Stops at the first invalid configuration, so the count is that index + 1 (or n).
-        The broad phase's sphere tests take all rows at once.
         """
         qs = np.asarray(qs, dtype=float).reshape(-1, 6)
         inside = ((qs >= JOINT_LOWER) & (qs <= JOINT_UPPER)).all(axis=1)
-        for i, verdict in enumerate(self.broad_phase.check_many(qs)):
+        bp = self.broad_phase
+        for i in range(len(qs)):
             self.checks += 1
-            if not inside[i] or not self._decided(qs[i], verdict):
+            if not inside[i]:
+                return i
+            verdict = bp.classify(qs[i])
+            if verdict == UNDECIDED:
+                ok = self._decided(qs[i], bp.check(qs[i]))
+            else:
+                ok = verdict == FREE
+            if not ok:
                 return i
         return None
 
@@ -230,4 +243,12 @@ class PlanningScene:
         self.close()
 
 
-__all__ = ["COMPACT_AFTER", "ObstacleUpdate", "PlanningScene"]
+def warm_up() -> None:
+    """Do once in a process what every planning scene would otherwise do first: fit the
+    links' spheres (memoised) and load the compiled broad-phase test (about 1 s together).
+    A worker calls this before it forks its episodes, which then inherit both."""
+    with PlanningScene() as scene:
+        scene.is_valid(np.zeros(6))
+
+
+__all__ = ["COMPACT_AFTER", "ObstacleUpdate", "PlanningScene", "warm_up"]

@@ -1,0 +1,317 @@
+"""The broad phase's usual case, compiled: is a configuration certainly collision free?
+
+:class:`~.broad_phase.BroadPhase` decides most configurations with its first test: no obstacle
+sphere within its radius of an obstacle's box or the ground, the upper arm, forearm and
+wrist_1 above the base's top (their support tables), and no self-pair spheres overlapping.
+In numpy that test costs about 40 us a configuration (dozens of small array operations); here
+it is one compiled loop nest with early exits, about a microsecond. It is the same arithmetic
+on the same arrays, and a conservative certificate either way: a configuration it does not
+certify goes to the broad phase's full test and PyBullet, as before, so the planning scene's
+answers do not change.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from ..kinematics import A2, A3, D1, D5, D6, JOINT_ORIGINS, TOOL0_ORIGIN, _rpy_matrix
+
+_H = JOINT_ORIGINS[1][1][1]
+_SH, _EO, _W1 = JOINT_ORIGINS[1][0][1], -JOINT_ORIGINS[2][0][1], JOINT_ORIGINS[4][0][1]
+_T11, _T12, _T21, _T22 = (float(x) for x in _rpy_matrix(*TOOL0_ORIGIN)[1:3, 1:3].ravel())
+#: The chain's constants, in the order :func:`quick_free` reads them.
+CONSTANTS = np.array([_H, _SH, _EO, _W1, _T11, _T12, _T21, _T22, A2, A3, D1, D5, D6], dtype=np.float64)
+TABLE_SIZE = 4096  # as broad_phase._TABLE_SIZE
+
+
+@njit(cache=True, nogil=True)
+def frame_stack(q, k, F):
+    """Fill F (25, 4) with broad_phase._stack(q): the 8 carrier frames' 3x4 poses in S, then
+    the row (0, 0, 0, 1). Same formulas, same order of operations."""
+    H, SH, EO, W1, T11, T12, T21, T22, a2c, a3c, d1, d5, d6 = k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8], k[9], k[10], k[11], k[12]
+    c1, s1 = math.cos(q[0]), math.sin(q[0])
+    a2 = H + q[1]
+    a3 = a2 + q[2]
+    a4 = a3 + H + q[3]
+    c2, s2, c3, s3, c4, s4 = math.cos(a2), math.sin(a2), math.cos(a3), math.sin(a3), math.cos(a4), math.sin(a4)
+    c5, s5, c6, s6 = math.cos(q[4]), math.sin(q[4]), math.cos(q[5]), math.sin(q[5])
+    x3, y3, z3 = a2c * s2, 0.0 + (SH - EO), d1 + a2c * c2
+    x4, z4 = x3 + a3c * s3, z3 + a3c * c3
+    y5 = y3 + W1
+    x6, z6 = x4 + d5 * s4, z4 + d5 * c4
+    r00, r01, r02 = c4 * c5, -c4 * s5, s4
+    r10, r11 = s5, c5
+    r20, r21, r22 = -s4 * c5, s4 * s5, c4
+    m00, m10, m20 = r00 * c6 - r02 * s6, r10 * c6, r20 * c6 - r22 * s6
+    m02, m12, m22 = r00 * s6 + r02 * c6, r10 * s6, r20 * s6 + r22 * c6
+    n01, n02 = r01 * T11 + m02 * T21, r01 * T12 + m02 * T22
+    n11, n12 = r11 * T11 + m12 * T21, r11 * T12 + m12 * T22
+    n21, n22 = r21 * T11 + m22 * T21, r21 * T12 + m22 * T22
+    v = (
+        c1, s1, 0.0, 0.0, -s1, c1, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0,  # base_link
+        1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, d1,  # shoulder_link
+        c2, 0.0, s2, 0.0, 0.0, 1.0, 0.0, SH, -s2, 0.0, c2, d1,  # upper_arm_link
+        c3, 0.0, s3, x3, 0.0, 1.0, 0.0, y3, -s3, 0.0, c3, z3,  # forearm_link
+        c4, 0.0, s4, x4, 0.0, 1.0, 0.0, y3, -s4, 0.0, c4, z4,  # wrist_1_link
+        r00, r01, r02, x4, r10, r11, 0.0, y5, r20, r21, r22, z4,  # wrist_2_link
+        m00, r01, m02, x6, m10, r11, m12, y5, m20, r21, m22, z6,  # wrist_3_link
+        m00, n01, n02, x6 + d6 * r01, m10, n11, n12, y5 + d6 * r11, m20, n21, n22, z6 + d6 * r21,  # tool0
+        0.0, 0.0, 0.0, 1.0,
+    )  # fmt: skip
+    for i in range(100):
+        F[i // 4, i % 4] = v[i]
+
+
+@njit(cache=True, nogil=True)
+def _cell(angle, m):
+    return int(math.floor((angle + math.pi) * (m / (2 * math.pi)))) % m
+
+
+FREE, COLLIDING, UNDECIDED = 1, -1, 0
+
+
+@njit(cache=True, nogil=True)
+def _lowest(F, r0, v0, v1, verts):
+    """The lowest height of verts[v0:v1] carried by the frame whose pose is F[r0:r0 + 3]."""
+    low = 1e300
+    for v in range(v0, v1):
+        z = F[r0 + 2, 0] * verts[v, 0] + F[r0 + 2, 1] * verts[v, 1] + F[r0 + 2, 2] * verts[v, 2] + F[r0 + 2, 3]
+        if z < low:
+            low = z
+    return low
+
+
+@njit(cache=True, nogil=True)
+def _corner_inside(F, r0, M, b, hx, hy, hz, f0, f1, facets, depth):
+    """Whether a corner of box b lies deeper than ``depth`` inside the hull facets[f0:f1]
+    (carried by the frame whose pose in S is F[r0:r0 + 3])."""
+    for corner in range(8):
+        lx = hx if corner & 1 else -hx
+        ly = hy if corner & 2 else -hy
+        lz = hz if corner & 4 else -hz
+        # box frame -> S: x = R^T (local - t); S -> carrier: y = A^T (x - o)
+        x = np.empty(3)
+        for j in range(3):
+            x[j] = (M[b, 0, j] * (lx - M[b, 0, 3]) + M[b, 1, j] * (ly - M[b, 1, 3]) + M[b, 2, j] * (lz - M[b, 2, 3])
+                    - F[r0 + j, 3])
+        y0 = F[r0, 0] * x[0] + F[r0 + 1, 0] * x[1] + F[r0 + 2, 0] * x[2]
+        y1 = F[r0, 1] * x[0] + F[r0 + 1, 1] * x[1] + F[r0 + 2, 1] * x[2]
+        y2 = F[r0, 2] * x[0] + F[r0 + 1, 2] * x[1] + F[r0 + 2, 2] * x[2]
+        inside = True
+        for g in range(f0, f1):
+            if facets[g, 0] * y0 + facets[g, 1] * y1 + facets[g, 2] * y2 + facets[g, 3] > -depth:
+                inside = False
+                break
+        if inside:
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _hulls_apart(F, fa, fb, v0, v1, verts, d0, d1, dirs, support, gap):
+    """Whether the hull of verts[v0:v1] (carried by frame fb) lies more than ``gap`` beyond
+    the support plane of another link (carried by fa) along one of dirs[d0:d1] (fa's frame)."""
+    ra, rb = 3 * fa, 3 * fb
+    # T = A^T (B y + ob - oa): frame fb's coordinates -> frame fa's
+    R = np.empty((3, 3))
+    t = np.empty(3)
+    for i in range(3):
+        for j in range(3):
+            R[i, j] = F[ra, i] * F[rb, j] + F[ra + 1, i] * F[rb + 1, j] + F[ra + 2, i] * F[rb + 2, j]
+        t[i] = F[ra, i] * (F[rb, 3] - F[ra, 3]) + F[ra + 1, i] * (F[rb + 1, 3] - F[ra + 1, 3]) + F[ra + 2, i] * (F[rb + 2, 3] - F[ra + 2, 3])
+    n = v1 - v0
+    P = np.empty((n, 3))
+    for v in range(n):
+        x, y, z = verts[v0 + v, 0], verts[v0 + v, 1], verts[v0 + v, 2]
+        for i in range(3):
+            P[v, i] = R[i, 0] * x + R[i, 1] * y + R[i, 2] * z + t[i]
+    for d in range(d0, d1):
+        nx, ny, nz = dirs[d, 0], dirs[d, 1], dirs[d, 2]
+        low = 1e300
+        for v in range(n):
+            h = P[v, 0] * nx + P[v, 1] * ny + P[v, 2] * nz
+            if h < low:
+                low = h
+        if low > support[d] + gap:
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _box_beyond_support(F, r0, M, b, hx, hy, hz, d0, d1, dirs, support, gap):
+    """Whether box b lies more than ``gap`` beyond the link's support plane along one of the
+    directions dirs[d0:d1] (in the carrier frame whose pose in S is F[r0:r0 + 3])."""
+    # The box in S: x = R^T (local - t), R = M[b, :, :3], t = M[b, :, 3]; then in the carrier
+    # frame y = A^T (x - o), A = F[r0:r0 + 3, :3], o = F[r0:r0 + 3, 3].
+    xc = np.empty(3)
+    for j in range(3):
+        xc[j] = -(M[b, 0, j] * M[b, 0, 3] + M[b, 1, j] * M[b, 1, 3] + M[b, 2, j] * M[b, 2, 3]) - F[r0 + j, 3]
+    yc = np.empty(3)
+    ax = np.empty((3, 3))  # ax[i]: box axis i in the carrier frame
+    for j in range(3):
+        yc[j] = F[r0, j] * xc[0] + F[r0 + 1, j] * xc[1] + F[r0 + 2, j] * xc[2]
+        for i in range(3):
+            ax[i, j] = F[r0, j] * M[b, i, 0] + F[r0 + 1, j] * M[b, i, 1] + F[r0 + 2, j] * M[b, i, 2]
+    for d in range(d0, d1):
+        nx, ny, nz = dirs[d, 0], dirs[d, 1], dirs[d, 2]
+        low = yc[0] * nx + yc[1] * ny + yc[2] * nz
+        low -= hx * abs(ax[0, 0] * nx + ax[0, 1] * ny + ax[0, 2] * nz)
+        low -= hy * abs(ax[1, 0] * nx + ax[1, 1] * ny + ax[1, 2] * nz)
+        low -= hz * abs(ax[2, 0] * nx + ax[2, 1] * ny + ax[2, 2] * nz)
+        if low > support[d] + gap:
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_half, kinds, link_frame, vstart, verts, dstart, dirs, support, nfaces, sphere_link, fstart, facets,
+             self_a, self_b, self_r2, pair_plane, table_frames, tables, above_base, forearm_top, wrist_z,
+             wrist_table, wrist_tables, top_margin, gap, depth, ground_tolerance):
+    """FREE, COLLIDING or UNDECIDED for q (6,), by certificates that PyBullet's answer agrees with.
+
+    Spheres (centre (S, 3) in their carrier frames, frame (S,)); obs (So,): the spheres tested
+    against obstacles and the ground, with their link positions (obs_link), whether the
+    ground test uses them (obs_ground: not for the table frames) and their squared radii
+    (obs_r2); obs_h (3 (O + 1), 4) maps
+    world points to the obstacles' boxes, the ground's box last, obs_half (3 (O + 1),) their
+    half extents, kinds (O,) 0 box, 1 cylinder, 2 trapezoid prism (its bounding box);
+    link_frame (L,), vstart (L + 1,), verts (V, 3): each link's collision vertices in its
+    carrier frame, and dstart (L + 1,), dirs (D, 3), support (D,): unit directions in that
+    frame with the hull's support value (largest vertex coordinate) along each, the first
+    nfaces (L,) of them face normals; sphere_link (S,): each sphere's link; fstart (L + 1,),
+    facets (G, 4): each hull's faces (unit outward normal n, offset d: inside n.x + d <= 0); self sphere pairs (self_a, self_b, self_r2) and their forearm planes
+    (pair_plane); the support tables of the upper arm, forearm and wrist_1 (table_frames (T,),
+    tables (T, m): each must put its frame above ``above_base``), of the forearm's top in
+    wrist_1 (forearm_top (m,), plus ``top_margin``) and of the wrist frames' bottoms (wrist_z
+    (8,), wrist_table (8,): a row of wrist_tables, or -1 for a fixed bottom).
+
+    Certificates, for a (link, obstacle) pair whose spheres come within reach of the box:
+    free when all its vertices lie more than ``gap`` beyond one face plane of the box (the
+    hull does too), or the box lies more than ``gap`` beyond one of the link's support
+    planes (separating axes: the box's faces, and the link's directions). A self pair is
+    free when its spheres or its plane separate it, or one link's face normals separate the
+    two hulls by more than 2 ``gap``. colliding when one vertex lies deeper than ``depth`` inside the obstacle
+    itself (box or cylinder), or a corner of a box deeper than ``depth`` inside the link's
+    hull (the link's points are its vertices and the centres of its largest faces). A link near the ground
+    gets robot.py's test (its lowest vertex) within ``ground_tolerance``. Anything left (a
+    pair neither test decides, a self pair its sphere and plane do not separate, a table frame
+    low over the base) is UNDECIDED; a certified collision anywhere decides COLLIDING.
+    """
+    F = np.empty((25, 4))
+    frame_stack(q, k, F)
+    H = k[0]
+    a2 = H + q[1]
+    a3 = a2 + q[2]
+    m = tables.shape[1]
+    undecided = False
+    n_links = link_frame.shape[0]
+    for t in range(table_frames.shape[0]):
+        f = table_frames[t]
+        angle = a2 if f == 2 else (a3 if f == 3 else a3 + H + q[3])
+        if not F[3 * f + 2, 3] - tables[t, _cell(angle, m)] > above_base:
+            undecided = True  # the plane over the base does not separate: PyBullet's to test
+            for l in range(n_links):  # but the frame's links may be below the ground
+                if link_frame[l] == f and _lowest(F, 3 * f, vstart[l], vstart[l + 1], verts) < -ground_tolerance:
+                    return COLLIDING
+    n = centre.shape[0]
+    W = np.empty((n, 3))
+    for s in range(n):
+        r = 3 * frame[s]
+        cx, cy, cz = centre[s, 0], centre[s, 1], centre[s, 2]
+        for i in range(3):
+            W[s, i] = F[r + i, 0] * cx + F[r + i, 1] * cy + F[r + i, 2] * cz + F[r + i, 3]
+    c, s1 = math.cos(q[0]), math.sin(q[0])
+    nb = obs_h.shape[0] // 3  # obstacles and the ground
+    # M[b]: S coordinates -> box b's frame (obs_h composed with the turn by q1 about z)
+    M = np.empty((nb, 3, 4))
+    for b in range(nb):
+        for i in range(3):
+            row = 3 * b + i
+            h0, h1 = obs_h[row, 0], obs_h[row, 1]
+            M[b, i, 0] = h0 * c + h1 * s1
+            M[b, i, 1] = -h0 * s1 + h1 * c
+            M[b, i, 2] = obs_h[row, 2]
+            M[b, i, 3] = obs_h[row, 3]
+    near = np.zeros((n_links, nb), dtype=np.bool_)
+    for b in range(nb):
+        for j in range(obs.shape[0]):
+            sp = obs[j]
+            l = obs_link[j]
+            if near[l, b] or (b == nb - 1 and not obs_ground[j]):
+                continue
+            d2 = 0.0
+            for i in range(3):
+                local = M[b, i, 0] * W[sp, 0] + M[b, i, 1] * W[sp, 1] + M[b, i, 2] * W[sp, 2] + M[b, i, 3]
+                e = abs(local) - obs_half[3 * b + i]
+                if e > 0.0:
+                    d2 += e * e
+            if d2 <= obs_r2[j]:
+                near[l, b] = True
+    for l in range(n_links):
+        for b in range(nb):
+            if not near[l, b]:
+                continue
+            f = link_frame[l]
+            r0 = 3 * f
+            if b == nb - 1:  # the ground: robot.py's test, the lowest vertex's height
+                low = _lowest(F, r0, vstart[l], vstart[l + 1], verts)
+                if low < -ground_tolerance:
+                    return COLLIDING
+                if low <= ground_tolerance:
+                    undecided = True
+                continue
+            lo0, lo1, lo2 = 1e300, 1e300, 1e300
+            hi0, hi1, hi2 = -1e300, -1e300, -1e300
+            hx, hy, hz = obs_half[3 * b], obs_half[3 * b + 1], obs_half[3 * b + 2]
+            kind = kinds[b]
+            for v in range(vstart[l], vstart[l + 1]):
+                px = F[r0, 0] * verts[v, 0] + F[r0, 1] * verts[v, 1] + F[r0, 2] * verts[v, 2] + F[r0, 3]
+                py = F[r0 + 1, 0] * verts[v, 0] + F[r0 + 1, 1] * verts[v, 1] + F[r0 + 1, 2] * verts[v, 2] + F[r0 + 1, 3]
+                pz = F[r0 + 2, 0] * verts[v, 0] + F[r0 + 2, 1] * verts[v, 1] + F[r0 + 2, 2] * verts[v, 2] + F[r0 + 2, 3]
+                x = M[b, 0, 0] * px + M[b, 0, 1] * py + M[b, 0, 2] * pz + M[b, 0, 3]
+                y = M[b, 1, 0] * px + M[b, 1, 1] * py + M[b, 1, 2] * pz + M[b, 1, 3]
+                z = M[b, 2, 0] * px + M[b, 2, 1] * py + M[b, 2, 2] * pz + M[b, 2, 3]
+                if kind == 0:
+                    if abs(x) < hx - depth and abs(y) < hy - depth and abs(z) < hz - depth:
+                        return COLLIDING
+                elif kind == 1:
+                    rr = hx - depth
+                    if rr > 0.0 and x * x + y * y < rr * rr and abs(z) < hz - depth:
+                        return COLLIDING
+                lo0, hi0 = min(lo0, x), max(hi0, x)
+                lo1, hi1 = min(lo1, y), max(hi1, y)
+                lo2, hi2 = min(lo2, z), max(hi2, z)
+            separated = (lo0 > hx + gap or hi0 < -hx - gap or lo1 > hy + gap or hi1 < -hy - gap
+                         or lo2 > hz + gap or hi2 < -hz - gap)
+            if not separated:
+                separated = _box_beyond_support(F, r0, M, b, hx, hy, hz, dstart[l], dstart[l + 1], dirs, support, gap)
+            if not separated:
+                if kind == 0 and _corner_inside(F, r0, M, b, hx, hy, hz, fstart[l], fstart[l + 1], facets, depth):
+                    return COLLIDING
+                undecided = True
+    hulls = np.zeros((n_links, n_links), dtype=np.int8)  # self pairs of links: 1 apart, 2 not shown
+    top = forearm_top[_cell(H + q[3], m)] + top_margin if forearm_top.shape[0] else 0.0
+    c6 = _cell(q[5], m)
+    for p in range(self_a.shape[0]):
+        a, b = self_a[p], self_b[p]
+        dx, dy, dz = W[a, 0] - W[b, 0], W[a, 1] - W[b, 1], W[a, 2] - W[b, 2]
+        if dx * dx + dy * dy + dz * dz <= self_r2[p]:
+            f = pair_plane[p]
+            if f >= 0:
+                t = wrist_table[f]
+                bottom = wrist_z[f] if t < 0 else wrist_z[f] - wrist_tables[t, c6]
+                if bottom > top:
+                    continue
+            la, lb = sphere_link[a], sphere_link[b]
+            if hulls[la, lb] == 0:
+                apart = (_hulls_apart(F, link_frame[la], link_frame[lb], vstart[lb], vstart[lb + 1], verts,
+                                      dstart[la], dstart[la] + nfaces[la], dirs, support, 2 * gap)
+                         or _hulls_apart(F, link_frame[lb], link_frame[la], vstart[la], vstart[la + 1], verts,
+                                         dstart[lb], dstart[lb] + nfaces[lb], dirs, support, 2 * gap))
+                hulls[la, lb] = 1 if apart else 2
+            if hulls[la, lb] == 2:
+                return UNDECIDED  # no collision was certified above: nothing decides it here
+    return UNDECIDED if undecided else FREE
