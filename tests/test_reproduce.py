@@ -1,0 +1,67 @@
+"""Committed results are reproduced: a fresh run of the same trials gives the same rows.
+
+The rows under ``results/`` were computed by an earlier commit of the same benchmark version;
+any change since (a faster collision check, a reused world) must leave every trial row and
+every iteration row identical under the virtual clock. The fast subset reruns a few short
+trials; ``-m slow`` reruns all committed trials of the reference run.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from dgbench.agent import prepare_agent
+from dgbench.results import read_iterations, read_run_meta, read_trials
+from dgbench.pipeline.clock import COST_MODEL
+from dgbench.runner import LocalPool, RunSpec, benchmark_version
+from dgbench.suites import load_setup
+
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+REFERENCE = RESULTS / "blocks_3_6" / "fixed_look_ahead=2_time_budget=1.parquet"
+SHORT_TRIALS = [1, 2, 7]  # three of the reference run's shortest episodes
+
+
+def _reference():
+    meta = read_run_meta(REFERENCE)
+    if meta is None or meta.benchmark_version != benchmark_version(load_setup(meta.setup).checksum, COST_MODEL.version):
+        pytest.skip(f"{REFERENCE.name} is of another benchmark version: rerun it, then this test applies")
+    return meta
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, float) and isinstance(b, float):
+        return a == b or (math.isnan(a) and math.isnan(b))
+    return a == b
+
+
+def _compare(trial_ids: list[int]) -> None:
+    meta = _reference()
+    agent = prepare_agent("fixed", {"look_ahead": 2, "time_budget": 1})
+    spec = RunSpec(setup=meta.setup, agent_spec="fixed", agent_params=dict(agent.params), agent_label=agent.label,
+                   benchmark_version=meta.benchmark_version)
+    want_trials = {r["trial_id"]: r for r in read_trials(REFERENCE).to_pylist()}
+    want_iters: dict[int, list[dict]] = {}
+    for r in read_iterations(REFERENCE).to_pylist():
+        want_iters.setdefault(r["trial_id"], []).append(r)
+    for out in LocalPool(1).run(spec, trial_ids):
+        got, want = out.row.to_dict(), want_trials[out.trial_id]
+        differ = {k: (got[k], want[k]) for k in want if not _same(got[k], want[k])}
+        assert not differ, f"trial {out.trial_id}: {differ}"
+        rows = [r.to_dict() for r in out.iterations]
+        wanted = sorted(want_iters.get(out.trial_id, []), key=lambda r: r["iteration"])
+        assert len(rows) == len(wanted), f"trial {out.trial_id}: {len(rows)} iterations, {len(wanted)} stored"
+        for g, w in zip(rows, wanted):
+            differ = {k: (g[k], w[k]) for k in w if not _same(g[k], w[k])}
+            assert not differ, f"trial {out.trial_id} iteration {w['iteration']}: {differ}"
+
+
+def test_short_trials_reproduce_the_committed_rows():
+    _compare(SHORT_TRIALS)
+
+
+@pytest.mark.slow
+def test_every_committed_trial_reproduces():
+    _compare(sorted(read_trials(REFERENCE).column("trial_id").to_pylist()))
