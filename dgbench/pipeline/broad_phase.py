@@ -605,6 +605,7 @@ class BroadPhase:
         self._obs_half = np.concatenate([half, np.full((3, 1), _DEEP)])
         self._k_obs_half = np.ascontiguousarray(self._obs_half[:, 0])
         self._k_kinds = np.array([_KINDS[o.shape] for o in obstacles], dtype=np.int64)
+        self._args = self._kernel_args()
 
     # ------------------------------------------------------------------ geometry
 
@@ -728,16 +729,26 @@ class BroadPhase:
             return True
         return Residual(pairs, tuple(sorted(left)), tuple(ground))
 
+    def _kernel_args(self) -> tuple:
+        return (
+            sphere_kernel.CONSTANTS, self._k_centre, self._k_frame, self._k_obs, self._k_obs_link,
+            self._k_obs_ground, self._obs_r2, self._obs_h, self._k_obs_half, self._k_kinds, self._k_link_frame,
+            self._k_vstart, self._k_verts, self._k_dstart, self._k_dirs, self._k_support, self._k_nfaces,
+            self._k_sphere_link, self._k_fstart, self._k_facets, self._self_a, self._self_b, self._self_r2,
+            self._k_pair_plane, self._k_table_frames, self._k_tables, self._above_base, self._k_forearm_top,
+            self._k_wrist_z, self._k_wrist_table, self._k_wrist_tables, 2 * self.margin, self.margin,
+            CERTAIN_DEPTH, GROUND_TOLERANCE,
+        )
+
     def classify(self, q: np.ndarray) -> int:
         """:data:`~.sphere_kernel.FREE`, ``COLLIDING`` or ``UNDECIDED`` (ask :meth:`check`
         and PyBullet), compiled: certificates that agree with PyBullet's answer."""
-        return sphere_kernel.classify(
-            q, sphere_kernel.CONSTANTS, self._k_centre, self._k_frame, self._k_obs, self._k_obs_link,
-            self._k_obs_ground, self._obs_r2, self._obs_h, self._k_obs_half, self._k_kinds, self._k_link_frame,
-            self._k_vstart, self._k_verts, self._k_dstart, self._k_dirs, self._k_support, self._k_nfaces, self._k_sphere_link, self._k_fstart, self._k_facets, self._self_a, self._self_b, self._self_r2, self._k_pair_plane,
-            self._k_table_frames, self._k_tables, self._above_base, self._k_forearm_top, self._k_wrist_z,
-            self._k_wrist_table, self._k_wrist_tables, 2 * self.margin, self.margin, CERTAIN_DEPTH, GROUND_TOLERANCE,
-        )
+        return sphere_kernel.classify(q, *self._args)
+
+    def classify_run(self, qs: np.ndarray, start: int, stop: int, limits: np.ndarray) -> tuple[int, int]:
+        """The first of the rows qs[start:stop] that is not certified free (outside the joint
+        limits counts as colliding) and its verdict, or (stop, FREE); one compiled call."""
+        return sphere_kernel.classify_run(qs, start, stop, limits, *self._args)
 
     def check(self, q, obstacle_test=None) -> bool | Residual:
         """One configuration (6,): True (certainly free), False (certainly colliding), or

@@ -210,10 +210,18 @@ class _BudgetedChecker:
             order = self._orders[n] = _bisection_order(n)
         if not self.valid(qs[-1]):  # order[0] is the end point
             return False
-        for i in order[1:]:
-            if not self._check(qs[i]):
-                return False
-        return True
+        if n == 1:
+            return True
+        if self.deadline is not None:  # wall clock: the deadline is read before every check
+            return all(self._check(qs[i]) for i in order[1:])
+        # Check budget: the interior in one run of the scene's checks, cut at what is left of
+        # the budget; a check refused for lack of budget fails the edge, as _check does.
+        limit = n - 1 if self.budget is None else self.budget - self.charged
+        if limit <= 0:
+            return False
+        checked, ok = self.scene.check_run(qs[order[1:]], limit)
+        self.charged += checked
+        return ok and checked == n - 1
 
 
 def _state_array(state) -> np.ndarray:

@@ -206,26 +206,33 @@ class PlanningScene:
             return not robot.in_collision_subset(q, bodies, (), verdict.self_pairs, verdict.ground, reset=reset)
         return True
 
+    def check_run(self, qs: np.ndarray, limit: int) -> tuple[int, bool]:
+        """Check the rows of ``qs`` (n, 6) in order, at most ``limit`` of them, stopping at the
+        first invalid one; returns (checks made, all of them valid). Each row counts one check
+        and gets :meth:`is_valid`'s answer; the compiled certificates take the rows in one
+        call until one needs the numpy broad phase and PyBullet."""
+        qs = np.ascontiguousarray(qs, dtype=float).reshape(-1, 6)
+        stop = min(len(qs), int(limit))
+        bp, i = self.broad_phase, 0
+        while i < stop:
+            j, verdict = bp.classify_run(qs, i, stop, JOINT_UPPER)
+            if j == stop:
+                break
+            self.checks += j + 1 - i
+            if verdict != UNDECIDED or not self._decided(qs[j], bp.check(qs[j])):
+                return j + 1, False  # COLLIDING here means invalid (limits or a contact)
+            i = j + 1
+        self.checks += stop - i
+        return stop, True
+
     def first_invalid(self, qs) -> int | None:
         """Index of the first invalid row of ``qs`` (n, 6), or None; counts the checks made.
 
         Stops at the first invalid configuration, so the count is that index + 1 (or n).
         """
-        qs = np.asarray(qs, dtype=float).reshape(-1, 6)
-        inside = ((qs >= JOINT_LOWER) & (qs <= JOINT_UPPER)).all(axis=1)
-        bp = self.broad_phase
-        for i in range(len(qs)):
-            self.checks += 1
-            if not inside[i]:
-                return i
-            verdict = bp.classify(qs[i])
-            if verdict == UNDECIDED:
-                ok = self._decided(qs[i], bp.check(qs[i]))
-            else:
-                ok = verdict == FREE
-            if not ok:
-                return i
-        return None
+        qs = np.ascontiguousarray(qs, dtype=float).reshape(-1, 6)
+        checked, ok = self.check_run(qs, len(qs))
+        return None if ok else checked - 1
 
     # ------------------------------------------------------------------ lifetime
 
@@ -249,6 +256,7 @@ def warm_up() -> None:
     A worker calls this before it forks its episodes, which then inherit both."""
     with PlanningScene() as scene:
         scene.is_valid(np.zeros(6))
+        scene.first_invalid(np.zeros((2, 6)))
 
 
 __all__ = ["COMPACT_AFTER", "ObstacleUpdate", "PlanningScene", "warm_up"]

@@ -315,3 +315,28 @@ def classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_
             if hulls[la, lb] == 2:
                 return UNDECIDED  # no collision was certified above: nothing decides it here
     return UNDECIDED if undecided else FREE
+
+
+@njit(cache=True, nogil=True)
+def classify_run(qs, start, stop, limits, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_half, kinds,
+                 link_frame, vstart, verts, dstart, dirs, support, nfaces, sphere_link, fstart, facets, self_a, self_b,
+                 self_r2, pair_plane, table_frames, tables, above_base, forearm_top, wrist_z, wrist_table,
+                 wrist_tables, top_margin, gap, depth, ground_tolerance):
+    """:func:`classify` for the rows qs[start:stop] in order, up to the first one not FREE.
+
+    Returns (index, verdict): the first row not certified free and its verdict (a row
+    outside the joint limits (-limits, limits) is COLLIDING, i.e. invalid), or (stop, FREE).
+    One call for a whole edge: the per-call overhead is paid once.
+    """
+    for i in range(start, stop):
+        q = qs[i]
+        for j in range(6):
+            if q[j] < -limits[j] or q[j] > limits[j]:
+                return i, COLLIDING
+        v = classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_half, kinds, link_frame,
+                     vstart, verts, dstart, dirs, support, nfaces, sphere_link, fstart, facets, self_a, self_b, self_r2,
+                     pair_plane, table_frames, tables, above_base, forearm_top, wrist_z, wrist_table, wrist_tables,
+                     top_margin, gap, depth, ground_tolerance)
+        if v != FREE:
+            return i, v
+    return stop, FREE
