@@ -146,7 +146,7 @@ class Episode:
         ee_pos, ee_quat = self.robot.tcp_pose()
         history = self.perception.history()
         perceived = self.perception.estimate_obstacles(self.trial.obstacles)
-        self.scene.set_obstacles(inflated(perceived, PLANNING_MARGIN))
+        self.scene.set_obstacles(inflated(perceived, PLANNING_MARGIN), defer=True)
         state = self._state(q, ee_pos, ee_quat, history, t_start, perceived)
         self.states.append(state)
         tools = MeteredTools(clock=clock, predictor=self.predictor, history=history, world_time=t_start,

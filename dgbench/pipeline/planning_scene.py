@@ -88,6 +88,8 @@ class PlanningScene:
         self._gripper_angle = 0.0
         self._obstacles: list[Obstacle] = []
         self._bodies: list[int] = []
+        self._body_obstacles: list[Obstacle] = []  # what the bodies stand for (see defer)
+        self._stale = False
         self.robot = Robot(self.client)
         self.broad_phase = self._broad_phase()
 
@@ -100,20 +102,35 @@ class PlanningScene:
     @property
     def obstacle_ids(self) -> tuple[int, ...]:
         """Body ids of the obstacles, in the order of the last :meth:`set_obstacles`."""
-        return tuple(self._bodies)
+        return tuple(self._synced_bodies())
 
-    def set_obstacles(self, obstacles: Sequence[Obstacle]) -> ObstacleUpdate:
+    def set_obstacles(self, obstacles: Sequence[Obstacle], defer: bool = False) -> ObstacleUpdate | None:
         """Make the scene's obstacles exactly ``obstacles`` (in this order).
 
         Existing bodies with the same shape, size and width are moved to the new poses;
-        the others are created, and bodies left over are removed.
+        the others are created, and bodies left over are removed. ``defer``: do that only
+        when a check first needs PyBullet (returns None): the episode's perceived obstacles
+        change size every iteration, and most iterations' checks never reach PyBullet.
         """
         obstacles = list(obstacles)
         for o in obstacles:
             if min(o.size) <= 0.0:
                 raise ValueError(f"obstacle size must be positive, got {o.size}")
+        self._obstacles = obstacles
+        self.broad_phase.set_obstacles(obstacles)
+        self._stale = True
+        return None if defer else self._sync()
+
+    def _synced_bodies(self) -> list[int]:
+        if self._stale:
+            self._sync()
+        return self._bodies
+
+    def _sync(self) -> ObstacleUpdate:
+        """Bring the PyBullet bodies to the obstacles of the last :meth:`set_obstacles`."""
+        obstacles = self._obstacles
         pool: dict[tuple, list[tuple[int, Obstacle]]] = {}
-        for body, old in zip(self._bodies, self._obstacles):
+        for body, old in zip(self._bodies, self._body_obstacles):
             pool.setdefault(_key(old), []).append((body, old))
         for entries in pool.values():
             entries.reverse()  # pop() from the end reuses bodies in their old order
@@ -137,8 +154,7 @@ class PlanningScene:
             for body, _ in entries:
                 p.removeBody(body, physicsClientId=self.client)
                 removed += 1
-        self._bodies, self._obstacles = bodies, obstacles
-        self.broad_phase.set_obstacles(obstacles)
+        self._bodies, self._body_obstacles, self._stale = bodies, list(obstacles), False
         self.bodies_created += created
         compacted = False
         if self.bodies_created >= COMPACT_AFTER:
@@ -159,6 +175,7 @@ class PlanningScene:
         if self._gripper_angle:
             self.robot.gripper.reset_angle(self._gripper_angle)
         self._bodies = [create_obstacle(self.client, o) for o in self._obstacles]
+        self._body_obstacles, self._stale = list(self._obstacles), False
         self.bodies_created = 0
         self.broad_phase = self._broad_phase()
 
@@ -184,7 +201,7 @@ class PlanningScene:
         verdict = self.broad_phase.classify(q)
         if verdict != UNDECIDED:
             return verdict == FREE
-        robot, bodies = self.robot, self._bodies
+        robot, bodies = self.robot, self._synced_bodies()
         tested = []  # PyBullet has the arm at q once it tested the obstacle pairs left
 
         def obstacle_test(pairs) -> bool:
@@ -197,7 +214,7 @@ class PlanningScene:
         """Collision free, from the broad phase's verdict and PyBullet for what it left."""
         if verdict is True or verdict is False:
             return verdict
-        robot, bodies = self.robot, self._bodies
+        robot, bodies = self.robot, self._synced_bodies()
         if verdict.obstacle_pairs:
             if robot.in_collision_subset(q, bodies, verdict.obstacle_pairs, reset=reset):
                 return False
