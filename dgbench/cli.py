@@ -238,5 +238,116 @@ def score(results_dir, against, exclude_mismatched, leaderboard) -> None:
             _fail(str(e))
 
 
+# ---------------------------------------------------------------- learned components
+
+
+@main.group()
+def train() -> None:
+    """Trains the learned components (the object pose predictor)."""
+
+
+@train.command("predictor")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seeds the initialisation, batch order and noise.")
+@click.option("--epochs", type=click.IntRange(min=1), default=None, help="Epochs (default: the shipped weights' count).")
+@click.option("--trajectories", type=click.IntRange(min=1), default=None,
+              help="Training trajectories per trajectory type (default: the shipped weights' count).")
+@click.option("--out", "out", type=click.Path(path_type=Path), default=Path("build/predictor/predictor_mlp.npz"), show_default=True,
+              help="Weights file; a JSON record is written beside it. Ship with --out dgbench/data/predictor_mlp.npz.")
+@click.option("--checkpoints", type=click.Path(path_type=Path), default=None, help="Checkpoint folder (default: checkpoints/ beside --out).")
+@click.option("--resume", is_flag=True, help="Continue from the checkpoint of an interrupted run with the same options.")
+def train_predictor(seed, epochs, trajectories, out, checkpoints, resume) -> None:
+    """Trains the MLP pose predictor on trajectories from the training seed space."""
+    from dataclasses import replace
+
+    from .learning.predictor_train import CheckpointError, TrainConfig, export
+    from .learning.predictor_train import train as run_training
+
+    base = TrainConfig()
+    config = replace(base, seed=seed, epochs=epochs or base.epochs,
+                     train=replace(base.train, trajectories_per_kind=trajectories or base.train.trajectories_per_kind))
+    checkpoints = checkpoints or out.parent / "checkpoints"
+    command = (f"dgbench train predictor --seed {seed} --epochs {config.epochs} "
+               f"--trajectories {config.train.trajectories_per_kind} --out {out}")
+    console.print(f"[bold]pose predictor[/]: {config.train.n_histories:,} training histories x {config.train.horizons_per_history} horizons, "
+                  f"{config.epochs} epochs, seed {seed}, checkpoints in {checkpoints}")
+    with Progress(TextColumn("{task.description:>10}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+                  TimeElapsedColumn(), TimeRemainingColumn(), console=console) as bar:
+        data_task = bar.add_task("data", total=None, info="")
+        step_task = bar.add_task("training", total=None, info="")
+
+        def on_data(done, total):
+            bar.update(data_task, completed=done, total=total)
+
+        def on_step(step, total, loss):
+            if step % 20 == 0 or step == total:
+                bar.update(step_task, completed=step, total=total, info=f"loss {loss:.2f}")
+
+        def on_epoch(r):
+            bar.console.print(f"epoch {r.epoch:3d}: train loss {r.train_loss:.3f}, val position error {r.val_position_cm:.3f} cm, "
+                              f"val yaw error {r.val_yaw_rad:.4f} rad ({r.seconds:.0f} s)")
+
+        try:
+            result = run_training(config, checkpoints, resume, on_data, on_step, on_epoch)
+        except CheckpointError as e:
+            _fail(str(e))
+        except KeyboardInterrupt:
+            _fail(f"interrupted: the last finished epoch is in {checkpoints}; add --resume to carry on", 130)
+    weights, record = export(result, out, command)
+    console.print(f"wrote [bold]{weights}[/] and {record} in {result.wall_seconds:.0f} s")
+
+
+@main.group("eval")
+def eval_group() -> None:
+    """Evaluates the learned components against their baselines."""
+
+
+@eval_group.command("predictor")
+@click.option("--weights", type=click.Path(path_type=Path), default=None, help="Weights file (default: the shipped ones).")
+@click.option("--cases", type=click.IntRange(min=1), default=500, show_default=True, help="Evaluation cases per trajectory type.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Evaluation seed (eval seed space).")
+@click.option("--out", "out_dir", type=click.Path(path_type=Path), default=Path("results/predictor"), show_default=True)
+@click.option("--plot", "plot_path", type=click.Path(path_type=Path), default=Path("docs/predictor_error.png"), show_default=True)
+def eval_predictor(weights, cases, seed, out_dir, plot_path) -> None:
+    """Position error vs look-ahead per trajectory type (MLP, constant velocity, Kalman), plot, timings."""
+    from .learning.predictor_eval import TABLE_LOOK_AHEADS, evaluate, write
+    from .pipeline.learned_predictor import MLPWeights, WeightsError, shipped_weights_path
+
+    path = weights or shipped_weights_path()
+    try:
+        w = MLPWeights.load(path)
+    except WeightsError as e:
+        _fail(str(e))
+    with console.status(f"evaluating on {cases} cases per trajectory type ..."):
+        report = evaluate(w, cases, seed)
+    command = f"dgbench eval predictor --cases {cases} --seed {seed} --out {out_dir} --plot {plot_path}" + (f" --weights {weights}" if weights else "")
+    import hashlib
+
+    shown = str(weights) if weights else f"shipped (dgbench/data/{path.name})"
+    paths = write(report, out_dir, plot_path, {"weights": shown, "weights_sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+                                              "command": command})
+    rows = {(r.predictor, r.kind, r.look_ahead): r for r in report.rows}
+    names = ("mlp", "constant_velocity", "kalman")
+    for kind in dict.fromkeys(r.kind for r in report.rows):
+        table = Table(title=f"{kind}: position error (cm), mean and 90th percentile")
+        table.add_column("look-ahead", justify="right")
+        for name, short in zip(names, ("MLP", "const. vel.", "Kalman")):
+            table.add_column(f"{short} mean", justify="right")
+            table.add_column("p90", justify="right", style="dim")
+        for la in TABLE_LOOK_AHEADS:
+            cells = [f"{v:.1f}" for name in names for v in (rows[(name, kind, la)].mean_mm / 10, rows[(name, kind, la)].p90_mm / 10)]
+            table.add_row(f"{la:.0f} s", *cells)
+        console.print(table)
+    timing = Table(title="inference time per call (µs)")
+    for col in ("predictor", "1 look-ahead", "81 look-aheads (0-8 s)"):
+        timing.add_column(col, justify="left" if col == "predictor" else "right")
+    for t in report.timings:
+        timing.add_row(t.predictor, f"{t.per_call_us:.0f}", f"{t.full_range_us:.0f}")
+    console.print(timing)
+    verdict = "[green]met[/]" if report.goal["all_met"] else "[red]not met[/]"
+    console.print(f"goal (MLP below constant velocity at every look-ahead >= 2 s; no worse on linear): {verdict}  "
+                  + ", ".join(f"{k} worst MLP/CV {v['worst_ratio_mlp_over_cv']:.2f}" for k, v in report.goal.items() if k != "all_met"))
+    console.print("wrote " + ", ".join(str(p) for p in paths) + f" ({report.seconds:.0f} s)")
+
+
 if __name__ == "__main__":
     main()

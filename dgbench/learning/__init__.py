@@ -1,0 +1,1 @@
+"""Learned components and their training: the object pose predictor (torch lives here only)."""
