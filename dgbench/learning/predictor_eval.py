@@ -40,6 +40,7 @@ PLOT_LOOK_AHEADS = np.arange(0.0, MAX_LOOK_AHEAD + 1e-9, 0.25)
 FULL_RANGE = np.linspace(0.0, MAX_LOOK_AHEAD, 81)
 CURVED = ("sinusoidal", "rectangular", "circular")
 GOAL_FROM = 2.0  # s: the goal asks the MLP to win at every look-ahead from here
+HISTORY_BINS = ((0.0, 1.0), (1.0, 3.0), (3.0, 6.0), (6.0, 12.0), (12.0, 12.1))  # s of history, [lo, hi)
 
 
 @dataclass(frozen=True)
@@ -61,6 +62,21 @@ class ErrorRow:
 
 
 @dataclass(frozen=True)
+class HistoryRow:
+    """Errors of the cases whose history spans [history_from, history_to) s (the episode's
+    first seconds are where the predictors differ least and the benchmark calls them most)."""
+
+    predictor: str
+    kind: str
+    history_from: float
+    history_to: float
+    look_ahead: float
+    mean_mm: float
+    p90_mm: float
+    n: int
+
+
+@dataclass(frozen=True)
 class Timing:
     predictor: str
     per_call_us: float
@@ -70,6 +86,7 @@ class Timing:
 @dataclass(frozen=True)
 class EvalReport:
     rows: list[ErrorRow]
+    by_history: list[HistoryRow]
     timings: list[Timing]
     goal: dict
     cases_per_kind: int
@@ -119,6 +136,21 @@ def error_rows(name: str, cases: list[Case], errors: np.ndarray, look_aheads: np
         for j, la in enumerate(look_aheads):
             v = e[:, j][~np.isnan(e[:, j])]
             rows.append(ErrorRow(name, kind, float(la), float(v.mean() * 1e3), float(np.percentile(v, 90) * 1e3), int(len(v))))
+    return rows
+
+
+def history_rows(name: str, cases: list[Case], errors: np.ndarray, look_aheads: np.ndarray) -> list[HistoryRow]:
+    kinds = np.array([c.kind for c in cases])
+    span = np.array([len(c.history) for c in cases]) / RATE_HZ
+    rows = []
+    for kind in KINDS:
+        for lo, hi in HISTORY_BINS:
+            e = errors[(kinds == kind) & (span >= lo) & (span < hi)]
+            for j, la in enumerate(look_aheads):
+                v = e[:, j][~np.isnan(e[:, j])]
+                if len(v):
+                    rows.append(HistoryRow(name, kind, lo, hi, float(la), float(v.mean() * 1e3),
+                                           float(np.percentile(v, 90) * 1e3), int(len(v))))
     return rows
 
 
@@ -231,19 +263,24 @@ def evaluate(weights: MLPWeights, per_kind: int = 500, seed: int = 0,
     predictors: list[Predictor] = [mlp, ConstantVelocity(), KalmanPredictor()]
     rows: list[ErrorRow] = []
     grid = np.union1d(PLOT_LOOK_AHEADS, TABLE_LOOK_AHEADS)
+    by_history: list[HistoryRow] = []
+    whole = np.isin(grid, TABLE_LOOK_AHEADS)
     for k, p in enumerate(predictors):
-        rows += error_rows(p.name, cases, case_errors(p, cases, grid), grid)
+        errors = case_errors(p, cases, grid)
+        rows += error_rows(p.name, cases, errors, grid)
+        by_history += history_rows(p.name, cases, errors[:, whole], grid[whole])
         if progress:
             progress(k + 1, len(predictors))
     full = next(c for c in cases if len(c.history) == HISTORY_LEN)
     tm = timings(predictors + [TorchPredictor(weights)], full.history, full.now)
     table_rows = [r for r in rows if np.isclose(r.look_ahead, np.round(r.look_ahead))]
-    return EvalReport(rows, tm, goal_check(table_rows), per_kind, seed, time.perf_counter() - t0)
+    return EvalReport(rows, by_history, tm, goal_check(table_rows), per_kind, seed, time.perf_counter() - t0)
 
 
 def write(report: EvalReport, out_dir: Path, plot_path: Path | None, meta: dict) -> list[Path]:
-    """errors.csv and errors.parquet (every look-ahead of the plot grid), summary.json (the
-    table at whole seconds, the goal check, timings, how it was made), and the plot."""
+    """errors.csv and errors.parquet (every look-ahead of the plot grid), errors_by_history.csv
+    (whole seconds, by history length), summary.json (the table at whole seconds, the goal
+    check, timings, how it was made), and the plot."""
     import pyarrow as pa
     import pyarrow.csv as pacsv
     import pyarrow.parquet as pq
@@ -252,12 +289,13 @@ def write(report: EvalReport, out_dir: Path, plot_path: Path | None, meta: dict)
     table = pa.Table.from_pylist([asdict(r) for r in report.rows])
     pq.write_table(table, out_dir / "errors.parquet")
     pacsv.write_csv(table, out_dir / "errors.csv")
+    pacsv.write_csv(pa.Table.from_pylist([asdict(r) for r in report.by_history]), out_dir / "errors_by_history.csv")
     whole = [asdict(r) for r in report.rows if float(r.look_ahead).is_integer()]
     summary = {"cases_per_kind": report.cases_per_kind, "seed": report.seed, "seed_space": "eval (predictor/<kind>)",
                "goal": report.goal, "timings_us": [asdict(t) for t in report.timings], "table": whole,
                "seconds": round(report.seconds, 1), **meta}
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    paths = [out_dir / "errors.parquet", out_dir / "errors.csv", out_dir / "summary.json"]
+    paths = [out_dir / "errors.parquet", out_dir / "errors.csv", out_dir / "errors_by_history.csv", out_dir / "summary.json"]
     if plot_path is not None:
         plot(report.rows, plot_path)
         paths.append(plot_path)
