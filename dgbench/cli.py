@@ -253,7 +253,8 @@ def train() -> None:
               help="Training trajectories per trajectory type (default: the shipped weights' count).")
 @click.option("--out", "out", type=click.Path(path_type=Path), default=Path("build/predictor/predictor_mlp.npz"), show_default=True,
               help="Weights file; a JSON record is written beside it. Ship with --out dgbench/data/predictor_mlp.npz.")
-@click.option("--checkpoints", type=click.Path(path_type=Path), default=None, help="Checkpoint folder (default: checkpoints/ beside --out).")
+@click.option("--checkpoints", type=click.Path(path_type=Path), default=Path("build/predictor/checkpoints"), show_default=True,
+              help="Checkpoint folder (ignored by git).")
 @click.option("--resume", is_flag=True, help="Continue from the checkpoint of an interrupted run with the same options.")
 def train_predictor(seed, epochs, trajectories, out, checkpoints, resume) -> None:
     """Trains the MLP pose predictor on trajectories from the training seed space."""
@@ -265,7 +266,6 @@ def train_predictor(seed, epochs, trajectories, out, checkpoints, resume) -> Non
     base = TrainConfig()
     config = replace(base, seed=seed, epochs=epochs or base.epochs,
                      train=replace(base.train, trajectories_per_kind=trajectories or base.train.trajectories_per_kind))
-    checkpoints = checkpoints or out.parent / "checkpoints"
     command = (f"dgbench train predictor --seed {seed} --epochs {config.epochs} "
                f"--trajectories {config.train.trajectories_per_kind} --out {out}")
     console.print(f"[bold]pose predictor[/]: {config.train.n_histories:,} training histories x {config.train.horizons_per_history} horizons, "
