@@ -94,7 +94,7 @@ def _predictor_classes(module) -> list[type]:
     return out
 
 
-def _child(trial, setup: str, agent, label: str, grasps) -> dict:
+def _child(trial, setup: str, agent, label: str, grasps, prebuilt=None) -> dict:
     """One episode in this (forked) process, instrumented; then its physics-only floor."""
     from dgbench.pipeline.episode import run_episode
     from dgbench.pipeline.motion_planner import seed_ompl
@@ -105,7 +105,10 @@ def _child(trial, setup: str, agent, label: str, grasps) -> dict:
     agent.act = timers.wrap(agent.act, "agent")
     seed_ompl(derive_seed(trial.seed, "planner"))
     t0 = time.perf_counter()
-    result = run_episode(setup, trial, agent, label, grasps[trial.object])
+    if prebuilt is None:  # a baseline from before prebuilt worlds
+        result = run_episode(setup, trial, agent, label, grasps[trial.object])
+    else:
+        result = run_episode(setup, trial, agent, label, grasps[trial.object], prebuilt=prebuilt)
     total = time.perf_counter() - t0
     out = dict(timers.totals)
     out["rest"] = total - sum(out.values())
@@ -171,12 +174,18 @@ def profile(setup: str, agent_name: str, params: dict, n_trials: int, progress: 
         warm_up = None
     if warm_up is not None:
         warm_up()
+    try:  # as the runner's worker: the world's base and a scene built once, copied into each fork
+        from dgbench.pipeline.episode import Prebuilt
+
+        prebuilt = Prebuilt.build()
+    except ImportError:
+        prebuilt = None
     rows = []
     t0 = time.perf_counter()
     with Progress(transient=True, disable=not progress) as bar:
         task = bar.add_task(f"{setup}: episodes", total=len(trials))
         for trial in trials:
-            rows.append(_forked(_child, trial, setup, agent, spec.label, grasps))
+            rows.append(_forked(_child, trial, setup, agent, spec.label, grasps, prebuilt))
             bar.advance(task)
     wall = time.perf_counter() - t0
     total = sum(x["total"] for x in rows)

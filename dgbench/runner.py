@@ -79,6 +79,10 @@ class _Worker:
 
         robot_urdf()
         warm_up()
+        from .pipeline.episode import Prebuilt
+
+        # Built once here, copied into every forked episode untouched (the parent never steps it).
+        self.prebuilt = Prebuilt.build()
 
 
 _WORKER: _Worker | None = None  # one per worker process, set by the pool initialiser
@@ -108,7 +112,8 @@ def _episode_in_child(w: _Worker, trial_id: int) -> TrialOutput:
 
     trial = w.scenario.trials[trial_id]
     seed_ompl(derive_seed(trial.seed, "planner"))
-    result = run_episode(w.spec.setup, trial, w.agent, w.spec.agent_label, w.grasps[trial.object], w.config)
+    result = run_episode(w.spec.setup, trial, w.agent, w.spec.agent_label, w.grasps[trial.object], w.config,
+                         prebuilt=w.prebuilt)
     return TrialOutput(trial_id, result.trial, result.iterations)
 
 

@@ -27,7 +27,7 @@ from ..grasps import Grasp
 from ..results import IterationRow, TrialRow
 from ..scenario import Trial
 from ..seeding import derive_seed, rng_for
-from ..sim.world import PHYSICS_DT, World
+from ..sim.world import PHYSICS_DT, World, WorldBase
 from .clock import COST_MODEL, Clock, CostModel, Stopwatch
 from .execution import GRASP_SOLVER_ITERATIONS, GraspExecution, PathFollower, grasp_ready
 from .grasp_planner import GraspChoice, GraspPlanner, pose_matrix
@@ -52,6 +52,20 @@ def inflated(obstacles, margin: float):
         narrow = o.narrow_width + 2 * margin if o.shape == "trapezoid" else 0.0
         out.append(type(o)(o.shape, o.position, o.orientation, size, narrow))
     return tuple(out)
+
+
+@dataclass(frozen=True)
+class Prebuilt:
+    """What a worker may build before forking an episode, used up by that episode: the
+    world's base (client, ground, robot) and an empty planning scene. The episode is the same
+    as with its own, call for call."""
+
+    world: WorldBase | None = None
+    scene: PlanningScene | None = None
+
+    @classmethod
+    def build(cls) -> Prebuilt:
+        return cls(WorldBase.build(), PlanningScene())
 
 
 @dataclass(frozen=True)
@@ -88,14 +102,16 @@ class _End(Exception):
 
 class Episode:
     def __init__(self, setup: str, trial: Trial, agent: Agent, agent_name: str, grasps: tuple[Grasp, ...],
-                 config: EpisodeConfig = EpisodeConfig(), predictor: Predictor | None = None):
+                 config: EpisodeConfig = EpisodeConfig(), predictor: Predictor | None = None,
+                 prebuilt: Prebuilt | None = None):
         self.setup, self.trial, self.agent, self.agent_name = setup, trial, agent, agent_name
         self.config = config
         self.grasps = grasps
         self.predictor = predictor or ConstantVelocity()
         self.clock = Clock(config.clock, config.cost)
-        self.world = World(trial)
-        self.scene = PlanningScene()
+        prebuilt = prebuilt or Prebuilt()
+        self.world = World(trial, base=prebuilt.world)
+        self.scene = prebuilt.scene or PlanningScene()
         self.perception = Perception(rng_for(trial.seed, "perception"))
         self.gp = GraspPlanner(grasps, self.scene, self.clock)
         self.motion = PathFollower(self.world.robot)
@@ -327,5 +343,6 @@ def _quat(T: np.ndarray) -> np.ndarray:
 
 
 def run_episode(setup: str, trial: Trial, agent: Agent, agent_name: str, grasps: tuple[Grasp, ...],
-                config: EpisodeConfig = EpisodeConfig(), predictor: Predictor | None = None) -> EpisodeResult:
-    return Episode(setup, trial, agent, agent_name, grasps, config, predictor).run()
+                config: EpisodeConfig = EpisodeConfig(), predictor: Predictor | None = None,
+                prebuilt: Prebuilt | None = None) -> EpisodeResult:
+    return Episode(setup, trial, agent, agent_name, grasps, config, predictor, prebuilt).run()

@@ -39,20 +39,45 @@ class Contact:
     distance: float
 
 
-class World:
-    """Builds a trial in a PyBullet client (a new DIRECT one unless given) and steps it."""
+@dataclass
+class WorldBase:
+    """The part of every world that no trial changes: a DIRECT client with gravity, the time
+    step, the ground and the robot, built exactly as :class:`World` begins. A worker builds
+    one and forks its episodes, which each finish it into their trial's world (saving the
+    connection and the URDF load); the base is used up by the world built on it."""
 
-    def __init__(self, trial: Trial, client: int | None = None, detailed_visuals: bool = False):
-        self.trial = trial
-        self.owns_client = client is None
-        self.client = p.connect(p.DIRECT) if client is None else client
-        c = self.client
+    client: int
+    ground: int
+    robot: Robot
+
+    @classmethod
+    def build(cls, client: int | None = None, detailed_visuals: bool = False) -> WorldBase:
+        c = p.connect(p.DIRECT) if client is None else client
         p.resetSimulation(physicsClientId=c)
         p.setGravity(0, 0, -GRAVITY, physicsClientId=c)
         p.setTimeStep(PHYSICS_DT, physicsClientId=c)
         plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c)
-        self.ground = p.createMultiBody(0, plane, physicsClientId=c)
-        self.robot = Robot(c, detailed_visuals=detailed_visuals)
+        ground = p.createMultiBody(0, plane, physicsClientId=c)
+        return cls(c, ground, Robot(c, detailed_visuals=detailed_visuals))
+
+
+class World:
+    """Builds a trial in a PyBullet client (a new DIRECT one unless given) and steps it.
+
+    ``base``: a fresh :class:`WorldBase` to finish instead of building one (the world then
+    owns its client); the result is the same world, call for call.
+    """
+
+    def __init__(self, trial: Trial, client: int | None = None, detailed_visuals: bool = False,
+                 base: WorldBase | None = None):
+        self.trial = trial
+        if base is not None and client is not None:
+            raise ValueError("give a client or a base, not both")
+        self.owns_client = client is None
+        if base is None:
+            base = WorldBase.build(client, detailed_visuals)
+        self.client = c = base.client
+        self.ground, self.robot = base.ground, base.robot
         self.robot.set_joints(trial.robot_start)
         self.obstacles = tuple(create_obstacle(c, o) for o in trial.obstacles)
         self.trajectory = Trajectory(trial.trajectory, CONVEYOR_TOP)
