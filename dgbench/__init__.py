@@ -1,3 +1,3 @@
 """dgbench: a benchmark for dynamic grasping meta-controllers."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -140,3 +140,14 @@ def test_wall_clock_charges_measured_time():
     r = run_episode("test", easy(), Always(2.0, 0.5), "always", GRASPS["tomato_soup_can"], EpisodeConfig(clock="wall", time_cap=1.0))
     assert r.trial.clock == "wall" and r.trial.outcome in ("timeout", "success")
     assert r.trial.t_agent > 0 and r.trial.t_agent != pytest.approx(r.trial.iterations * COST_MODEL.agent_decision)
+
+
+def test_the_learned_predictor_is_the_default():
+    from dgbench.pipeline.episode import Episode
+
+    ep = Episode("test", easy(), FixedAgent(look_ahead=2, time_budget=1), "fixed", GRASPS["tomato_soup_can"])
+    try:
+        assert ep.predictor.name == "mlp"
+    finally:
+        ep.world.close()
+        ep.scene.close()

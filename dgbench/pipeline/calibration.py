@@ -17,7 +17,7 @@ from ..suites import load_setup
 from .clock import COST_MODEL
 from .perception import Perception
 from .planning_scene import PlanningScene
-from .predictor import ConstantVelocity
+from .learned_predictor import default_predictor
 
 
 @dataclass(frozen=True)
@@ -54,12 +54,12 @@ def calibrate(setup: str = "blocks_3_6", trials: int = 10, seed: int = 0) -> lis
     perception = Perception(rng)
     for k in range(192):
         perception.observe(k / 16, (0.5 + 0.03 * k / 16, 0.0, 0.01), (0, 0, 0, 1))
-    history, predictor = perception.history(), ConstantVelocity()
+    history, predictor = perception.history(), default_predictor()
     predict = _per_call(lambda: predictor.predict(history, 12.0, np.linspace(0, 8, 17)), 200)
     return [
         Measurement(f"collision check ({setup}, median of {trials} scenes)", float(np.median(checks)), COST_MODEL.collision_check),
         Measurement("IK solve (all 8 branches)", ik, COST_MODEL.ik_solve),
-        Measurement("predictor call (constant velocity, 17 look-aheads)", predict, COST_MODEL.predictor_call),
+        Measurement("predictor call (the learned predictor, 17 look-aheads)", predict, COST_MODEL.predictor_call),
         Measurement("agent decision (random: stacked observation + act)", _agent_decision(rng), COST_MODEL.agent_decision),
     ]
 

@@ -12,8 +12,9 @@ The constants below were measured once on the development machine (2-core x86-64
 - collision check: resetting the 6 joints and querying the arm against 5 boxes (with AABB
   pruning) and itself, measured 75-105 µs; frozen at 100 µs.
 - IK solve: the closed-form UR5 IK with all 8 branches, 47 µs.
-- predictor call: the constant-velocity fit takes 30-50 µs; frozen at the learned predictor's order,
-  200 µs per call (a batch of look-aheads is one call).
+- predictor call: frozen at 200 µs per call (a batch of look-aheads is one call); the learned
+  predictor (numpy forward pass) measured 125-300 µs for one look-ahead and 280-550 µs for
+  81 on the loaded development machine, the constant-velocity fit 30-50 µs.
 - agent decision: a flat observation and a small MLP/LSTM forward pass, frozen at 1 ms.
 - grasp planning overhead beyond its IK solves and checks: 50 µs.
 """

@@ -34,6 +34,7 @@ from .grasp_planner import GraspChoice, GraspPlanner, pose_matrix
 from .motion_planner import check_edge
 from .perception import PERIOD, SIZE_NOISE, Perception
 from .planning_scene import PlanningScene
+from .learned_predictor import default_predictor
 from .predictor import ConstantVelocity, Predictor, fit_velocity
 from .tools import MeteredTools, plan_charged, predict_charged
 
@@ -62,10 +63,11 @@ class Prebuilt:
 
     world: WorldBase | None = None
     scene: PlanningScene | None = None
+    predictor: Predictor | None = None  # stateless: shared by every episode (weights loaded once)
 
     @classmethod
     def build(cls) -> Prebuilt:
-        return cls(WorldBase.build(), PlanningScene())
+        return cls(WorldBase.build(), PlanningScene(), default_predictor())
 
 
 @dataclass(frozen=True)
@@ -107,9 +109,9 @@ class Episode:
         self.setup, self.trial, self.agent, self.agent_name = setup, trial, agent, agent_name
         self.config = config
         self.grasps = grasps
-        self.predictor = predictor or ConstantVelocity()
-        self.clock = Clock(config.clock, config.cost)
         prebuilt = prebuilt or Prebuilt()
+        self.predictor = predictor or prebuilt.predictor or default_predictor()
+        self.clock = Clock(config.clock, config.cost)
         self.world = World(trial, base=prebuilt.world)
         self.scene = prebuilt.scene or PlanningScene()
         self.perception = Perception(rng_for(trial.seed, "perception"))
@@ -253,6 +255,8 @@ class Episode:
                 raise _End("collision", None)
 
     def _estimated_pose(self, t: float) -> np.ndarray:
+        """The target's current pose for the grasp's tracking: a filter of the last two seconds
+        (the constant-velocity fit at look-ahead 0), not a forecast; uncharged, as execution is."""
         return ConstantVelocity().predict(self.perception.history(), t, [0.0])[0]
 
     def _grasp_ready(self) -> bool:
