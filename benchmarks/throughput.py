@@ -73,7 +73,7 @@ def _instrument(timers: _Timers) -> None:
     pybullet.stepSimulation = timers.wrap(pybullet.stepSimulation, "physics")
     kinematics.ik = timers.wrap(kinematics.ik, "ik")
     scene = planning_scene.PlanningScene
-    for name in ("is_valid", "first_invalid"):  # first_invalid may be missing in a baseline
+    for name in ("is_valid", "first_invalid", "check_run"):  # newer ones may be missing in a baseline
         if hasattr(scene, name):
             setattr(scene, name, timers.wrap(getattr(scene, name), "collision_checks"))
     scene.__init__ = timers.wrap(scene.__init__, "world_build")
