@@ -245,18 +245,28 @@ def read_table(path: str | os.PathLike, schema: pa.Schema = TRIAL_SCHEMA) -> pa.
     return conform(table, schema, path)
 
 
+# Folders of a results tree that hold other artefacts than runs (predictor evaluation,
+# benchmarks, tuning and its runs, runs of earlier benchmark versions): never scored with it.
+RESERVED_FOLDERS = frozenset({"predictor", "bench", "tuning", "archive"})
+
+
 def trial_files(path_or_dir: str | os.PathLike) -> list[Path]:
-    """The consolidated trial files at or under a path, sorted; parts and iteration files excluded."""
+    """The consolidated trial files of a run file or a results folder, sorted.
+
+    A results folder holds runs as ``<setup>/<agent>.parquet``: exactly that depth is read
+    (parts, iteration files and the reserved folders' artefacts are not runs).
+    """
     p = Path(path_or_dir)
     if p.is_file():
         return [p]
     if not p.is_dir():
         raise ResultsError(f"{p}: no such file or folder")
     return sorted(
-        f for f in p.rglob("*" + TRIALS_SUFFIX)
+        f for f in p.glob("*/*" + TRIALS_SUFFIX)
         if not f.name.endswith(ITERATIONS_SUFFIX)
         and f.name != "scores.parquet"
-        and not any(part.endswith(PARTS_SUFFIX) for part in f.relative_to(p).parts[:-1])
+        and f.parent.name not in RESERVED_FOLDERS
+        and not f.parent.name.endswith(PARTS_SUFFIX)
     )
 
 

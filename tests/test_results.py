@@ -216,3 +216,19 @@ def test_kill_9_during_appends(tmp_path):
     ids = trials.column("trial_id").to_pylist()
     assert set(ids) == done and len(ids) == len(done)
     assert sorted(its.column("trial_id").to_pylist()) == sorted(ids * 4)
+
+
+def test_only_runs_at_setup_depth_are_trial_files(tmp_path):
+    """Artefacts beside the runs (predictor evaluation, tuning, archived versions) are not runs."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from dgbench.results import trial_files
+
+    for rel in ("blocks_3_6/fixed.parquet", "predictor/errors.parquet", "tuning/grid/blocks_3_6/fixed.parquet",
+                "archive/dgbench-0.1.0/blocks_3_6/fixed.parquet", "blocks_3_6/fixed.iterations.parquet", "scores.parquet"):
+        f = tmp_path / rel
+        f.parent.mkdir(parents=True, exist_ok=True)
+        pq.write_table(pa.table({"x": [1]}), f)
+    assert trial_files(tmp_path) == [tmp_path / "blocks_3_6" / "fixed.parquet"]
+    assert trial_files(tmp_path / "archive" / "dgbench-0.1.0") == [tmp_path / "archive/dgbench-0.1.0/blocks_3_6/fixed.parquet"]
