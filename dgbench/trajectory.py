@@ -181,6 +181,8 @@ class Trajectory:
         s = np.concatenate([[0.0], np.cumsum(seg)])
         keep = np.concatenate([[True], seg > 1e-12])
         self._s, self._xy = s[keep], raw[keep]
+        # contiguous columns: np.interp would copy a strided column on every call (per physics step)
+        self._x, self._y = np.ascontiguousarray(self._xy[:, 0]), np.ascontiguousarray(self._xy[:, 1])
         self.path_length = float(self._s[-1])
         self.duration = self.path_length / params.speed
         tangent = np.gradient(self._xy, axis=0, edge_order=2)  # central differences: the tangent at each vertex
@@ -201,8 +203,8 @@ class Trajectory:
     def position(self, t) -> np.ndarray:
         """(3,) or (n, 3) positions at time(s) t."""
         s = self._arc(t)
-        x = np.interp(s, self._s, self._xy[:, 0])
-        y = np.interp(s, self._s, self._xy[:, 1])
+        x = np.interp(s, self._s, self._x)
+        y = np.interp(s, self._s, self._y)
         return np.stack([x, y, np.full_like(x, self.height)], axis=-1)
 
     def heading(self, t) -> np.ndarray:
