@@ -25,6 +25,8 @@ SHORT_TRIALS = [1, 2, 7]  # three of the reference run's shortest episodes
 
 
 def _reference():
+    if not REFERENCE.exists():
+        pytest.skip(f"{REFERENCE} is not there: run it (README, Results), then this test applies")
     meta = read_run_meta(REFERENCE)
     if meta is None or meta.benchmark_version != benchmark_version(load_setup(meta.setup).checksum, COST_MODEL.version):
         pytest.skip(f"{REFERENCE.name} is of another benchmark version: rerun it, then this test applies")
