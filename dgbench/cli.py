@@ -349,5 +349,143 @@ def eval_predictor(weights, cases, seed, out_dir, plot_path) -> None:
     console.print("wrote " + ", ".join(str(p) for p in paths) + f" ({report.seconds:.0f} s)")
 
 
+# ---------------------------------------------------------------- tuning the fixed baselines
+
+
+@main.group()
+def tune() -> None:
+    """Tunes the fixed baselines (grid search, BO) and writes the files their agents read."""
+
+
+def _tuned_default(method: str) -> Path:
+    from .tuning.tuned import default_path
+
+    return default_path(method)
+
+
+def _may_replace(path: Path, protocol, force: bool) -> None:
+    from .tuning.tuned import TunedFileError, check_replace
+
+    try:
+        check_replace(path, protocol, force)
+    except TunedFileError as e:
+        _fail(str(e))
+
+
+def _write_tuned(record, path: Path, force: bool) -> None:
+    from .tuning.tuned import protocol_text, write
+
+    _may_replace(path, record.protocol, force)
+    write(record, path)
+    o = record.objective
+    console.print(f"best pair: [bold]T_L = {record.look_ahead:g} s, T_T = {record.time_budget:g} s[/] "
+                  f"(success rate {o.value:.3f} [{o.ci_low:.3f}, {o.ci_high:.3f}] over {o.n_trials} trials); "
+                  f"{protocol_text(record.method, record.protocol)}")
+    console.print(f"wrote [bold]{path}[/] (read by the {record.method} agent)")
+
+
+_tune_setup = click.option("--setup", type=click.Choice(list(SETUPS)), default="blocks_3_6", show_default=True)
+_tune_workers = click.option("--workers", type=click.IntRange(min=1), default=None, help="Worker processes (default: all cores).")
+_tune_scenarios = click.option("--scenarios", "scenarios", type=click.Path(path_type=Path), default=None,
+                               help="Scenario folder (default: the frozen suites).")
+_tune_force = click.option("--force", is_flag=True, help="Replace a tuned file made with more trials than this run.")
+
+
+@tune.command("grid")
+@_tune_setup
+@click.option("--values", type=click.IntRange(min=1), default=8, show_default=True, help="Values per axis (k·max/n, k = 1..n).")
+@click.option("--trials", type=click.IntRange(min=1), default=2000, show_default=True, help="Trials per pair (the first N).")
+@_tune_workers
+@click.option("--out", "out_dir", type=click.Path(path_type=Path), default=None,
+              help="Runs, grid.parquet and heatmaps (default: results/tuning/grid/<setup>).")
+@click.option("--tuned", "tuned_path", type=click.Path(path_type=Path), default=None,
+              help="Best-pair file (default: dgbench/data/tuned/grid_search.json).")
+@_tune_scenarios
+@_tune_force
+def tune_grid(setup, values, trials, workers, out_dir, tuned_path, scenarios, force) -> None:
+    """Evaluates values x values fixed pairs through the runner (resumable); parquet, heatmaps, best pair."""
+    import os
+
+    from .tuning.grid import GridSpec, run_grid, to_tuned
+    from .tuning.tuned import Protocol
+
+    spec = GridSpec(setup, values, trials, scenarios_dir=str(scenarios) if scenarios else None)
+    out_dir = out_dir or Path("results/tuning/grid") / setup
+    tuned_path = tuned_path or _tuned_default("grid_search")
+    _may_replace(tuned_path, Protocol(trials=trials, values=values), force)  # before hours of work, not after
+    workers = workers or os.cpu_count() or 1
+    n = len(spec.pairs())
+    console.print(f"[bold]grid search[/] on [bold]{setup}[/]: {n} pairs x {trials} trials, {workers} workers, "
+                  f"runs in {out_dir / 'runs'}")
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+                  TimeElapsedColumn(), TimeRemainingColumn(), console=console) as bar:
+        all_task = bar.add_task("all pairs", total=n * trials, info="")
+        pair_task = bar.add_task("pair", total=trials, info="")
+
+        def on_progress(p):
+            bar.update(all_task, completed=p.done, info=f"pair {p.index + 1}/{p.n_pairs}")
+            bar.update(pair_task, completed=p.pair_done, description=f"T_L={p.pair[0]:g} T_T={p.pair[1]:g}",
+                       info=f"success {p.pair_successes} (this run)")
+
+        try:
+            result = run_grid(spec, out_dir, workers, on_progress)
+        except KeyboardInterrupt:
+            _fail("interrupted: finished trials are saved; run the same command to carry on", 130)
+        except (RuntimeError, ScenarioError) as e:
+            _fail(str(e))
+    console.print(f"wrote {result.summary_path}, " + ", ".join(str(p) for p in result.heatmaps))
+    _write_tuned(to_tuned(spec, result, out_dir), tuned_path, force)
+
+
+@tune.command("bo")
+@_tune_setup
+@click.option("--iterations", type=click.IntRange(min=1), default=300, show_default=True, help="Evaluations.")
+@click.option("--trials", type=click.IntRange(min=1), default=1000, show_default=True, help="Trials per evaluation (the first N).")
+@click.option("--seed", type=int, default=0, show_default=True, help="SMAC's seed.")
+@click.option("--initial", type=click.IntRange(min=1), default=None,
+              help="Sobol configurations first (default: min(20, iterations / 4)); keep it to extend a run.")
+@_tune_workers
+@click.option("--out", "out_dir", type=click.Path(path_type=Path), default=None,
+              help="Runs and history.parquet (default: results/tuning/bo/<setup>).")
+@click.option("--tuned", "tuned_path", type=click.Path(path_type=Path), default=None,
+              help="Best-pair file (default: dgbench/data/tuned/bo.json).")
+@_tune_scenarios
+@_tune_force
+def tune_bo(setup, iterations, trials, seed, initial, workers, out_dir, tuned_path, scenarios, force) -> None:
+    """SMAC3 (random forest, expected improvement) over the action space; history, best pair (resumable)."""
+    import os
+
+    from .tuning.bo import BOSpec, run_bo, to_tuned
+    from .tuning.tuned import Protocol
+
+    spec = BOSpec(setup, iterations, trials, seed, initial, scenarios_dir=str(scenarios) if scenarios else None)
+    out_dir = out_dir or Path("results/tuning/bo") / setup
+    tuned_path = tuned_path or _tuned_default("bo")
+    _may_replace(tuned_path, Protocol(trials=trials, iterations=iterations), force)
+    workers = workers or os.cpu_count() or 1
+    console.print(f"[bold]BO (SMAC3)[/] on [bold]{setup}[/]: {iterations} iterations x {trials} trials, seed {seed}, "
+                  f"{spec.initial_design} initial, {workers} workers, runs in {out_dir / 'runs'}")
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+                  TimeElapsedColumn(), TimeRemainingColumn(), console=console) as bar:
+        it_task = bar.add_task("iterations", total=iterations, info="")
+        trial_task = bar.add_task("evaluation", total=trials, info="")
+
+        def on_progress(p):
+            best = "" if p.best_success_rate is None else f"best so far {p.best_success_rate:.3f}"
+            replay = f" ({p.replayed} replayed)" if p.replayed else ""
+            bar.update(it_task, completed=p.iteration, info=best + replay)
+            bar.update(trial_task, completed=p.trials_done, description=f"T_L={p.pair[0]:g} T_T={p.pair[1]:g}")
+
+        try:
+            result = run_bo(spec, out_dir, workers, on_progress)
+        except KeyboardInterrupt:
+            _fail("interrupted: the history and finished trials are saved; run the same command to carry on", 130)
+        except (RuntimeError, ScenarioError) as e:  # HistoryError, WorkerStartError, another benchmark version
+            _fail(str(e))
+        bar.update(it_task, completed=iterations)
+    console.print(f"wrote {result.history_path}")
+    _write_tuned(to_tuned(spec, result, out_dir), tuned_path, force)
+
+
 if __name__ == "__main__":
     main()

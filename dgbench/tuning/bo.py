@@ -1,0 +1,266 @@
+"""Bayesian optimisation of a fixed (look-ahead, time budget) pair with SMAC3, each evaluation a runner run.
+
+The paper (Sec. Baselines) runs SMAC3 with a random-forest surrogate and expected improvement
+for 300 iterations of 1,000 trials on 3-6 Random Blocks. Here: SMAC3's
+`HyperparameterOptimizationFacade` (a random forest on log-scaled costs, log expected
+improvement, a Sobol initial design, local and random search for the acquisition, 20 %
+interleaved random configurations) over look-ahead in [0, 8] s x time budget in [0, 4] s,
+deterministic (an evaluation of a pair on the first T trials always gives the same rows),
+minimising 1 - success rate. A proposal is rounded to the millisecond and evaluated as exactly
+``dgbench run --agent fixed`` would (`grid.evaluate_pair`, stored under ``<out>/runs/``).
+
+Resuming. The history (``<out>/history.parquet``, one row per evaluation) is the record, not
+SMAC's own files: SMAC is rebuilt with the same seed and initial design and the history is
+replayed through ask/tell (SMAC is deterministic given its seed and the costs told, so each
+replayed proposal must equal the recorded one; a mismatch, e.g. another SMAC version, is
+refused). The evaluation that was running when the run was killed is then proposed again and
+its trials resume from the runner's store. So a killed run loses nothing, and a finished one
+can be extended with a larger ``iterations`` (with the same ``initial`` design size:
+the default, SMAC's rule min(20, iterations / 4), depends on ``iterations``; the history
+records it, pass it as ``--initial`` to extend).
+
+Best pair: the highest success rate over the evaluations, ties as in the grid (shorter grasping
+time, then smaller budget and look-ahead).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+
+import pyarrow as pa
+
+from ..agent import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE
+from ..results import read_table, write_parquet
+from ..runner import RunProgress
+from .grid import PairScore, best, evaluate_pair, pair_run_spec, suite_version
+
+HISTORY_FILE = "history.parquet"
+RUNS = "runs"
+DECIMALS = 3  # proposals are evaluated at millisecond resolution (short, stable labels)
+
+
+def initial_design_size(iterations: int) -> int:
+    """SMAC's HPO default: 10 configurations per hyperparameter, at most a quarter of the budget."""
+    return max(1, min(20, iterations // 4))
+
+
+@dataclass(frozen=True)
+class BOSpec:
+    """What a BO run optimises and how long."""
+
+    setup: str = "blocks_3_6"
+    iterations: int = 300
+    trials: int = 1000  # per evaluation
+    seed: int = 0
+    initial: int | None = None  # Sobol configurations; None: initial_design_size(iterations)
+    clock: str = "virtual"
+    scenarios_dir: str | None = None
+
+    def __post_init__(self):
+        if self.iterations < 1 or self.trials < 1:
+            raise ValueError(f"iterations={self.iterations}, trials={self.trials}: both must be at least 1")
+        if self.initial is not None and self.initial < 1:
+            raise ValueError(f"initial={self.initial}: at least 1")
+
+    @property
+    def initial_design(self) -> int:
+        return self.initial if self.initial is not None else initial_design_size(self.iterations)
+
+
+HISTORY_SCHEMA = pa.schema(
+    [
+        pa.field("iteration", pa.int64(), False, {"doc": "evaluation index, from 0"}),
+        pa.field("look_ahead", pa.float64(), False, {"doc": "T_L evaluated (s): SMAC's proposal rounded to the ms"}),
+        pa.field("time_budget", pa.float64(), False, {"doc": "T_T evaluated (s)"}),
+        pa.field("proposed_look_ahead", pa.float64(), False, {"doc": "SMAC's proposal (s)"}),
+        pa.field("proposed_time_budget", pa.float64(), False),
+        pa.field("origin", pa.string(), False, {"doc": "where SMAC's proposal came from (initial design, local search, random)"}),
+        pa.field("cost", pa.float64(), False, {"doc": "1 - success rate, told to SMAC"}),
+        pa.field("success_rate", pa.float64(), False),
+        pa.field("ci_low", pa.float64(), False, {"doc": "95% Wilson score interval"}),
+        pa.field("ci_high", pa.float64(), False),
+        pa.field("grasp_time_mean", pa.float64(), True, {"doc": "s, successes only"}),
+        pa.field("grasp_time_std", pa.float64(), True),
+        pa.field("n_trials", pa.int64(), False),
+        pa.field("n_success", pa.int64(), False),
+        pa.field("agent", pa.string(), False, {"doc": "the fixed agent's label: the run's file name"}),
+        pa.field("best_look_ahead", pa.float64(), False, {"doc": "best pair so far (incumbent)"}),
+        pa.field("best_time_budget", pa.float64(), False),
+        pa.field("best_success_rate", pa.float64(), False),
+        pa.field("seconds", pa.float64(), False, {"doc": "wall seconds of this evaluation in the run that made it"}),
+        pa.field("setup", pa.string(), False),
+        pa.field("seed", pa.int64(), False),
+        pa.field("initial_design", pa.int64(), False),
+        pa.field("trials_per_evaluation", pa.int64(), False),
+        pa.field("benchmark_version", pa.string(), False),
+        pa.field("clock", pa.string(), False),
+        pa.field("smac_version", pa.string(), False),
+        pa.field("trials_file", pa.string(), False),
+    ]
+)
+
+
+@dataclass(frozen=True)
+class BOProgress:
+    """For a progress bar: evaluation `iteration` of `iterations`, its pair and trials done,
+    and the best success rate so far (None before the first evaluation)."""
+
+    iteration: int
+    iterations: int
+    pair: tuple[float, float]
+    trials_done: int
+    trials: int
+    best_success_rate: float | None
+    replayed: int
+
+
+@dataclass(frozen=True)
+class BOResult:
+    scores: list[PairScore]
+    best: PairScore
+    history: pa.Table
+    history_path: Path
+
+
+class HistoryError(RuntimeError):
+    """A history that cannot be resumed with these options; the message says which and why."""
+
+
+def smac_version() -> str:
+    return metadata.version("smac")
+
+
+def _optimizer(spec: BOSpec, out: Path):
+    """SMAC's HPO facade over the action space, driven by ask/tell (no target function runs in SMAC)."""
+    from ConfigSpace import ConfigurationSpace, Float
+    from smac import HyperparameterOptimizationFacade as HPO
+    from smac import Scenario
+
+    space = ConfigurationSpace(seed=spec.seed)
+    space.add([Float("look_ahead", LOOK_AHEAD_RANGE), Float("time_budget", TIME_BUDGET_RANGE)])
+    scenario = Scenario(space, name="bo", output_directory=out / "smac", deterministic=True,
+                        n_trials=spec.iterations, seed=spec.seed)
+    # max_ratio=1: the initial design's size must not depend on n_trials, so that a run can be extended.
+    initial = HPO.get_initial_design(scenario, n_configs=spec.initial_design, max_ratio=1.0)
+
+    def never_called(config, seed: int = 0) -> float:
+        raise RuntimeError("SMAC's target function is not used: evaluations go through the runner")
+
+    return HPO(scenario, never_called, initial_design=initial, overwrite=True, logging_level=40)
+
+
+def _proposal(info) -> tuple[float, float, float, float]:
+    c = info.config
+    la, tb = float(c["look_ahead"]), float(c["time_budget"])
+    return round(la, DECIMALS), round(tb, DECIMALS), la, tb
+
+
+def _check_history(rows: list[dict], spec: BOSpec, version: str, path: Path) -> None:
+    if not rows:
+        return
+    first = rows[0]
+    want = {"setup": spec.setup, "seed": spec.seed, "initial_design": spec.initial_design,
+            "trials_per_evaluation": spec.trials, "benchmark_version": version, "clock": spec.clock}
+    flags = {"setup": "--setup", "seed": "--seed", "initial_design": "--initial", "trials_per_evaluation": "--trials"}
+    for key, value in want.items():
+        if first[key] != value:
+            how = f"pass {flags[key]} {first[key]}" if key in flags else "move it away"
+            raise HistoryError(f"{path} was made with {key} = {first[key]!r}, this run has {value!r}: "
+                               f"{how} to resume it, or pass another --out")
+
+
+def run_bo(spec: BOSpec, out_dir: str | os.PathLike, workers: int,
+           on_progress: Callable[[BOProgress], None] | None = None) -> BOResult:
+    """Runs (or resumes, or extends) the optimisation; the history is rewritten after every evaluation."""
+    from smac.runhistory.dataclasses import TrialValue
+
+    out = Path(out_dir)
+    runs_dir = out / RUNS
+    history_path = out / HISTORY_FILE
+    version = suite_version(spec.setup, spec.scenarios_dir)
+    rows = read_table(history_path, HISTORY_SCHEMA).to_pylist() if history_path.exists() else []
+    _check_history(rows, spec, version, history_path)
+    smac = _optimizer(spec, out)
+    scores: list[PairScore] = []
+    for row in rows[: spec.iterations]:  # replay
+        info = smac.ask()
+        la, tb, _, _ = _proposal(info)
+        if (la, tb) != (row["look_ahead"], row["time_budget"]):
+            raise HistoryError(
+                f"{history_path}: replaying evaluation {row['iteration']}, SMAC {smac_version()} proposes "
+                f"({la}, {tb}) where the history has ({row['look_ahead']}, {row['time_budget']}) "
+                f"(made with SMAC {row['smac_version']}); pass another --out to start afresh")
+        smac.tell(info, TrialValue(cost=row["cost"]))
+        scores.append(_score_of(row))
+    replayed = len(scores)
+    for i in range(replayed, spec.iterations):
+        info = smac.ask()
+        la, tb, pla, ptb = _proposal(info)
+        rs = pair_run_spec(spec.setup, la, tb, version, spec.clock, spec.scenarios_dir)
+        so_far = best(scores).success_rate if scores else None
+
+        def report(_out, prog, i=i, pair=(la, tb), so_far=so_far) -> None:
+            if on_progress:
+                on_progress(BOProgress(i, spec.iterations, pair, prog.done, spec.trials, so_far, replayed))
+
+        t0 = time.perf_counter()
+        report(None, RunProgress(total=spec.trials))
+        score = evaluate_pair(rs, spec.trials, runs_dir, workers, report)
+        cost = 1.0 - score.success_rate
+        smac.tell(info, TrialValue(cost=cost))
+        scores.append(score)
+        incumbent = best(scores)
+        rows.append({
+            "iteration": i, "look_ahead": la, "time_budget": tb, "proposed_look_ahead": pla,
+            "proposed_time_budget": ptb, "origin": str(getattr(info.config, "origin", "") or ""), "cost": cost,
+            "success_rate": score.success_rate, "ci_low": score.ci_low, "ci_high": score.ci_high,
+            "grasp_time_mean": score.grasp_time_mean, "grasp_time_std": score.grasp_time_std,
+            "n_trials": score.n_trials, "n_success": score.n_success, "agent": score.agent,
+            "best_look_ahead": incumbent.look_ahead, "best_time_budget": incumbent.time_budget,
+            "best_success_rate": incumbent.success_rate, "seconds": time.perf_counter() - t0, "setup": spec.setup,
+            "seed": spec.seed, "initial_design": spec.initial_design, "trials_per_evaluation": spec.trials,
+            "benchmark_version": version, "clock": spec.clock, "smac_version": smac_version(),
+            "trials_file": score.trials_file,
+        })
+        out.mkdir(parents=True, exist_ok=True)
+        write_parquet(pa.Table.from_pylist(rows, schema=HISTORY_SCHEMA), history_path)
+    history = pa.Table.from_pylist(rows[: spec.iterations], schema=HISTORY_SCHEMA)
+    return BOResult(scores, best(scores), history, history_path)
+
+
+def _score_of(row: dict) -> PairScore:
+    """A replayed evaluation's score, from its history row (its trials need not be read again)."""
+    return PairScore(
+        look_ahead=row["look_ahead"], time_budget=row["time_budget"], agent=row["agent"], n_trials=row["n_trials"],
+        n_success=row["n_success"], success_rate=row["success_rate"], ci_low=row["ci_low"], ci_high=row["ci_high"],
+        grasp_time_mean=row["grasp_time_mean"], grasp_time_std=row["grasp_time_std"], outcomes={},
+        benchmark_version=row["benchmark_version"], clock=row["clock"], trials_file=row["trials_file"],
+    )
+
+
+def command(spec: BOSpec, out_dir: str | os.PathLike) -> str:
+    """The command that reproduces (or resumes) this optimisation."""
+    scen = f" --scenarios {spec.scenarios_dir}" if spec.scenarios_dir else ""
+    return (f"dgbench tune bo --setup {spec.setup} --iterations {spec.iterations} --trials {spec.trials} "
+            f"--seed {spec.seed} --initial {spec.initial_design} --out {out_dir}{scen}")
+
+
+def to_tuned(spec: BOSpec, result: BOResult, out_dir: str | os.PathLike):
+    """The tuned-file record of a finished optimisation (`dgbench.tuning.tuned`)."""
+    from .. import __version__
+    from .tuned import Objective, Protocol, Tuned
+
+    b = result.best
+    return Tuned(
+        method="bo", setup=spec.setup, look_ahead=b.look_ahead, time_budget=b.time_budget,
+        objective=Objective(b.success_rate, b.ci_low, b.ci_high, b.n_trials, b.grasp_time_mean, b.grasp_time_std),
+        protocol=Protocol(trials=spec.trials, iterations=spec.iterations, seed=spec.seed,
+                          initial_design=spec.initial_design),
+        benchmark_version=b.benchmark_version, dgbench_version=__version__, clock=spec.clock,
+        command=command(spec, out_dir), summary=str(result.history_path),
+    )
