@@ -151,3 +151,23 @@ def test_the_learned_predictor_is_the_default():
     finally:
         ep.world.close()
         ep.scene.close()
+
+
+class PlansInAWall(Agent):
+    """Spends its decision on a failing plan through the tools: 0.2 s of wall-clock planning."""
+
+    name = "wall_planner"
+
+    def act(self, obs):
+        obs.tools.plan(0.0, 0.2)
+        return MetaParams(0.0, 0.0)
+
+
+def test_wall_clock_charges_tool_calls_once():
+    blocks = [Obstacle("box", (x, 0.45, 0.3), (0.0, 0.0, 0.0, 1.0), (0.1, 0.1, 0.1)) for x in (-0.3, 0.0, 0.3)]
+    start = (math.pi, -1.57, 1.57, -1.57, -1.57, 0.0)
+    trial = Trial(0, 11, "tomato_soup_can", 0.0, TrajectoryParams("linear", 0.0, 0.5, 1.0, 1, 0.02), tuple(blocks), start)
+    r = run_episode("test", trial, PlansInAWall(), "wall_planner", GRASPS["tomato_soup_can"],
+                    EpisodeConfig(clock="wall", time_cap=0.5))
+    assert r.trial.t_motion_planning > 0.05  # the tools' plans, booked as planning
+    assert r.trial.t_agent < 0.2 * r.trial.t_motion_planning  # and not again inside the agent's own time

@@ -171,6 +171,7 @@ class Episode:
                              grasp_planner=self.gp, q_current=q, ee_position=ee_pos,
                              previous_grasp=self.prev.grasp.index if self.prev.grasp else None, time_cap=self.config.time_cap)
         obs = Observation.from_history(self.states, tools)
+        booked = clock.pending  # the tools book their own calls: the agent's share is the rest
         with Stopwatch() as sw:
             try:
                 raw = self.agent.act(obs)
@@ -179,7 +180,8 @@ class Episode:
             except Exception as e:  # an agent's bug ends its episode, named, never the run
                 tb = traceback.extract_tb(e.__traceback__)[-1]
                 raise AgentError(self.agent_name, f"act() raised {type(e).__name__}: {e} ({tb.filename}:{tb.lineno})") from e
-        clock.charge("agent", clock.cost.agent_decision, sw.seconds)
+        in_tools = clock.pending - booked if clock.kind == "wall" else 0.0
+        clock.charge("agent", clock.cost.agent_decision, max(sw.seconds - in_tools, 0.0))
         params, clipped = sanitize(raw, self.agent_name)
         self.clipped += clipped
 
