@@ -229,7 +229,9 @@ def score(results_dir, against, exclude_mismatched, leaderboard) -> None:
     except ResultsError as e:
         _fail(str(e))
     render_scores(console, s)
-    write_leaderboard(leaderboard, s, load_paper_table())
+    from .tuning.tuned import leaderboard_lines
+
+    write_leaderboard(leaderboard, s, load_paper_table(), notes=leaderboard_lines())
     console.print(f"wrote {results_dir / 'scores.parquet'} and {leaderboard}")
     if against:
         try:

@@ -276,8 +276,8 @@ def leaderboard_lines(paths: dict[str, Path] | None = None) -> list[str]:
     for method, path in paths.items():
         try:
             t = read(path, method)
-        except TunedFileError as e:
-            out.append(f"- `{method}`: not tuned yet ({e})")
+        except TunedFileError as e:  # the file's name relative to the package, not this machine's path
+            out.append(f"- `{method}`: not tuned yet ({str(e).replace(str(path), f'dgbench/data/tuned/{path.name}')})")
             continue
         o = t.objective
         out.append(
