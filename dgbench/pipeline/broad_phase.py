@@ -72,6 +72,11 @@ GROUND_TOLERANCE = 1e-4  # m: a lowest vertex this close to z = 0 is left to PyB
 # m: a link vertex this deep inside an obstacle is a contact PyBullet reports (its shapes are
 # exact to 1e-6 m and report every overlap); 1 mm is 1000 times that
 CERTAIN_DEPTH = 0.001
+# m: separations the compiled certificates require. PyBullet reports a pair when its margin-grown
+# shapes touch: 1 mm of link margin against an obstacle (whose margin lies inside it), 2 mm
+# between two links; 0.5 mm more covers the float32 poses (1e-6 m) 500 times over.
+CERTAIN_GAP = 0.0015
+CERTAIN_SELF_GAP = 0.0025
 _KINDS = {"box": 0, "cylinder": 1, "trapezoid": 2}
 LOOSENESS = 0.004  # m: a hull is split until its balls stick out this little ...
 MOST_SPHERES = 4  # ... or it has this many (each costs in every check)
@@ -736,7 +741,7 @@ class BroadPhase:
             self._k_vstart, self._k_verts, self._k_dstart, self._k_dirs, self._k_support, self._k_nfaces,
             self._k_sphere_link, self._k_fstart, self._k_facets, self._self_a, self._self_b, self._self_r2,
             self._k_pair_plane, self._k_table_frames, self._k_tables, self._above_base, self._k_forearm_top,
-            self._k_wrist_z, self._k_wrist_table, self._k_wrist_tables, 2 * self.margin, self.margin,
+            self._k_wrist_z, self._k_wrist_table, self._k_wrist_tables, CERTAIN_SELF_GAP, CERTAIN_GAP,
             CERTAIN_DEPTH, GROUND_TOLERANCE,
         )
 

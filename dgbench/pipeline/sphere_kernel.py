@@ -111,6 +111,39 @@ def _corner_inside(F, r0, M, b, hx, hy, hz, f0, f1, facets, depth):
 
 
 @njit(cache=True, nogil=True)
+def _relative(F, fa, fb):
+    """(R, t): frame fb's coordinates -> frame fa's, both carried in S by F."""
+    ra, rb = 3 * fa, 3 * fb
+    R = np.empty((3, 3))
+    t = np.empty(3)
+    for i in range(3):
+        for j in range(3):
+            R[i, j] = F[ra, i] * F[rb, j] + F[ra + 1, i] * F[rb + 1, j] + F[ra + 2, i] * F[rb + 2, j]
+        t[i] = F[ra, i] * (F[rb, 3] - F[ra, 3]) + F[ra + 1, i] * (F[rb + 1, 3] - F[ra + 1, 3]) + F[ra + 2, i] * (F[rb + 2, 3] - F[ra + 2, 3])
+    return R, t
+
+
+@njit(cache=True, nogil=True)
+def _points_inside(F, fa, fb, v0, v1, verts, f0, f1, facets, depth):
+    """Whether a point of verts[v0:v1] (carried by fb) lies deeper than ``depth`` inside the
+    hull facets[f0:f1] (carried by fa)."""
+    R, t = _relative(F, fa, fb)
+    for v in range(v0, v1):
+        x, y, z = verts[v, 0], verts[v, 1], verts[v, 2]
+        px = R[0, 0] * x + R[0, 1] * y + R[0, 2] * z + t[0]
+        py = R[1, 0] * x + R[1, 1] * y + R[1, 2] * z + t[1]
+        pz = R[2, 0] * x + R[2, 1] * y + R[2, 2] * z + t[2]
+        inside = True
+        for g in range(f0, f1):
+            if facets[g, 0] * px + facets[g, 1] * py + facets[g, 2] * pz + facets[g, 3] > -depth:
+                inside = False
+                break
+        if inside:
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True)
 def _hulls_apart(F, fa, fb, v0, v1, verts, d0, d1, dirs, support, gap):
     """Whether the hull of verts[v0:v1] (carried by frame fb) lies more than ``gap`` beyond
     the support plane of another link (carried by fa) along one of dirs[d0:d1] (fa's frame)."""
@@ -192,8 +225,9 @@ def classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_
     free when all its vertices lie more than ``gap`` beyond one face plane of the box (the
     hull does too), or the box lies more than ``gap`` beyond one of the link's support
     planes (separating axes: the box's faces, and the link's directions). A self pair is
-    free when its spheres or its plane separate it, or one link's face normals separate the
-    two hulls by more than 2 ``gap``. colliding when one vertex lies deeper than ``depth`` inside the obstacle
+    free when its spheres or its plane separate it, or one link's directions separate the two
+    hulls by more than ``top_margin``; colliding when a point of one hull lies deeper than
+    ``depth`` inside the other. colliding when one vertex lies deeper than ``depth`` inside the obstacle
     itself (box or cylinder), or a corner of a box deeper than ``depth`` inside the link's
     hull (the link's points are its vertices and the centres of its largest faces). A link near the ground
     gets robot.py's test (its lowest vertex) within ``ground_tolerance``. Anything left (a
@@ -307,13 +341,18 @@ def classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_
                     continue
             la, lb = sphere_link[a], sphere_link[b]
             if hulls[la, lb] == 0:
-                apart = (_hulls_apart(F, link_frame[la], link_frame[lb], vstart[lb], vstart[lb + 1], verts,
-                                      dstart[la], dstart[la] + nfaces[la], dirs, support, 2 * gap)
-                         or _hulls_apart(F, link_frame[lb], link_frame[la], vstart[la], vstart[la + 1], verts,
-                                         dstart[lb], dstart[lb] + nfaces[lb], dirs, support, 2 * gap))
+                fa, fb = link_frame[la], link_frame[lb]
+                apart = (_hulls_apart(F, fa, fb, vstart[lb], vstart[lb + 1], verts, dstart[la], dstart[la + 1],
+                                      dirs, support, top_margin)
+                         or _hulls_apart(F, fb, fa, vstart[la], vstart[la + 1], verts, dstart[lb], dstart[lb + 1],
+                                         dirs, support, top_margin))
+                if not apart and (
+                        _points_inside(F, fa, fb, vstart[lb], vstart[lb + 1], verts, fstart[la], fstart[la + 1], facets, depth)
+                        or _points_inside(F, fb, fa, vstart[la], vstart[la + 1], verts, fstart[lb], fstart[lb + 1], facets, depth)):
+                    return COLLIDING  # a point of one hull deep inside the other: they overlap
                 hulls[la, lb] = 1 if apart else 2
             if hulls[la, lb] == 2:
-                return UNDECIDED  # no collision was certified above: nothing decides it here
+                undecided = True  # keep looking: a collision certified further on still decides
     return UNDECIDED if undecided else FREE
 
 
