@@ -42,7 +42,14 @@ from dgbench.agent import (
 
 ROOT = Path(__file__).resolve().parents[1]
 SLICES = dict(OBS_LAYOUT)
-BUILTINS = {"random": "agents.random_agent:RandomAgent", "fixed": "agents.fixed:FixedAgent"}
+BUILTINS = {
+    "random": "agents.random_agent:RandomAgent",
+    "fixed": "agents.fixed:FixedAgent",
+    "grid_search": "agents.grid_search:GridSearchAgent",
+    "bo": "agents.bo:BOAgent",
+    "online_ik": "agents.online_ik:OnlineIKAgent",
+    "online_reachability": "agents.online_reachability:OnlineReachabilityAgent",
+}
 
 
 def make_state(iteration: int, rng: np.random.Generator, n_obstacles: int = 3) -> IterationState:
