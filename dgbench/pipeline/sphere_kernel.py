@@ -100,14 +100,18 @@ def _corner_inside(F, r0, M, b, hx, hy, hz, f0, f1, facets, depth):
         y0 = F[r0, 0] * x[0] + F[r0 + 1, 0] * x[1] + F[r0 + 2, 0] * x[2]
         y1 = F[r0, 1] * x[0] + F[r0 + 1, 1] * x[1] + F[r0 + 2, 1] * x[2]
         y2 = F[r0, 2] * x[0] + F[r0 + 1, 2] * x[1] + F[r0 + 2, 2] * x[2]
-        inside = True
-        for g in range(f0, f1):
-            if facets[g, 0] * y0 + facets[g, 1] * y1 + facets[g, 2] * y2 + facets[g, 3] > -depth:
-                inside = False
-                break
-        if inside:
+        if _inside(y0, y1, y2, f0, f1, facets, depth):
             return True
     return False
+
+
+@njit(cache=True, nogil=True)
+def _inside(x, y, z, f0, f1, facets, depth):
+    """Whether the point lies deeper than ``depth`` inside the hull facets[f0:f1]."""
+    for g in range(f0, f1):
+        if facets[g, 0] * x + facets[g, 1] * y + facets[g, 2] * z + facets[g, 3] > -depth:
+            return False
+    return True
 
 
 @njit(cache=True, nogil=True)
@@ -133,12 +137,7 @@ def _points_inside(F, fa, fb, v0, v1, verts, f0, f1, facets, depth):
         px = R[0, 0] * x + R[0, 1] * y + R[0, 2] * z + t[0]
         py = R[1, 0] * x + R[1, 1] * y + R[1, 2] * z + t[1]
         pz = R[2, 0] * x + R[2, 1] * y + R[2, 2] * z + t[2]
-        inside = True
-        for g in range(f0, f1):
-            if facets[g, 0] * px + facets[g, 1] * py + facets[g, 2] * pz + facets[g, 3] > -depth:
-                inside = False
-                break
-        if inside:
+        if _inside(px, py, pz, f0, f1, facets, depth):
             return True
     return False
 
@@ -147,14 +146,7 @@ def _points_inside(F, fa, fb, v0, v1, verts, f0, f1, facets, depth):
 def _hulls_apart(F, fa, fb, v0, v1, verts, d0, d1, dirs, support, gap):
     """Whether the hull of verts[v0:v1] (carried by frame fb) lies more than ``gap`` beyond
     the support plane of another link (carried by fa) along one of dirs[d0:d1] (fa's frame)."""
-    ra, rb = 3 * fa, 3 * fb
-    # T = A^T (B y + ob - oa): frame fb's coordinates -> frame fa's
-    R = np.empty((3, 3))
-    t = np.empty(3)
-    for i in range(3):
-        for j in range(3):
-            R[i, j] = F[ra, i] * F[rb, j] + F[ra + 1, i] * F[rb + 1, j] + F[ra + 2, i] * F[rb + 2, j]
-        t[i] = F[ra, i] * (F[rb, 3] - F[ra, 3]) + F[ra + 1, i] * (F[rb + 1, 3] - F[ra + 1, 3]) + F[ra + 2, i] * (F[rb + 2, 3] - F[ra + 2, 3])
+    R, t = _relative(F, fa, fb)
     n = v1 - v0
     P = np.empty((n, 3))
     for v in range(n):
