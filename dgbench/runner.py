@@ -100,6 +100,10 @@ def _init(spec: RunSpec) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
     _die_with_parent()
     try:
+        from .sim.assets import suppress_stderr
+
+        with suppress_stderr():  # PyBullet's build banner, printed at import: once per worker otherwise
+            import pybullet  # noqa: F401
         _WORKER = _Worker(spec)
     except Exception as e:
         _INIT_ERROR = f"{type(e).__name__}: {e}"
