@@ -1,0 +1,117 @@
+"""The learned meta-controller, MC(T+L), and its ablations MC(T) and MC(L) (paper, Sec. "Baselines").
+
+A checkpoint is the file `dgbench train mc` writes (``checkpoint.zip``: stable-baselines3's
+zip with a ``dgbench_mc.json`` record of the variant and the fixed value). Agents import only
+the agent API, numpy and torch, so this module does not load it with SB3: it reads the actor's
+weights (``policy.pth``) and rebuilds the actor (LSTM 64 over the 5 iterations, FC 64 + tanh,
+the mean layer), the same layers as `dgbench.learning.ppo` (the tests check both give the
+same means). The action is deterministic: the policy mean, clipped to the action space; the
+uncontrolled parameter of MC(T)/MC(L) is the fixed value it was trained with. CPU only.
+
+Default checkpoint: the package's ``data/mc/<variant>.zip``; none is shipped yet, so without
+``--param checkpoint=PATH`` the agent refuses to start, naming the file and the command.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from dgbench.agent import ACTION_HIGH, ACTION_LOW, HISTORY, OBS_DIM, Agent, MetaParams, Observation
+
+NAMES = ("look_ahead", "time_budget")
+
+
+def default_checkpoint(variant: str) -> Path:
+    return Path(str(resources.files("dgbench").joinpath("data", "mc", f"{variant}.zip")))
+
+
+class _Actor(nn.Module):
+    def __init__(self, n_out: int, hidden: int = 64):
+        super().__init__()
+        self.lstm = nn.LSTM(OBS_DIM, hidden, batch_first=True)
+        self.fc = nn.Sequential(nn.Linear(hidden, hidden), nn.Tanh())
+        self.mean = nn.Linear(hidden, n_out)
+
+    def forward(self, flat: torch.Tensor) -> torch.Tensor:
+        out, _ = self.lstm(flat.reshape(-1, HISTORY, OBS_DIM))
+        return self.mean(self.fc(out[:, -1]))
+
+
+def load_actor(path: str | Path, variant: str) -> tuple[_Actor, dict]:
+    """The actor and the dgbench record of a `dgbench train mc` checkpoint; ValueError naming what is wrong."""
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"mc_{variant}: no checkpoint at {path}. Train one with "
+                         f"`dgbench train mc --variant {variant} --episodes N`, then pass "
+                         f"--param checkpoint=results/training/mc_{variant}/seed_0/checkpoint.zip")
+    try:
+        with zipfile.ZipFile(path) as z:
+            meta = json.loads(z.read("dgbench_mc.json"))
+            state = torch.load(io.BytesIO(z.read("policy.pth")), map_location="cpu", weights_only=True)
+    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, RuntimeError) as e:
+        raise ValueError(f"{path}: not a dgbench meta-controller checkpoint ({e})") from None
+    if meta.get("variant") != variant:
+        raise ValueError(f"{path} is a mc_{meta.get('variant')} checkpoint; this agent is mc_{variant}")
+    n_out = len(meta["controls"])
+    actor = _Actor(n_out)
+    prefix = "mlp_extractor.actor."
+    mine = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
+    mine.update({f"mean.{k[len('action_net.'):]}": v for k, v in state.items() if k.startswith("action_net.")})
+    try:
+        actor.load_state_dict(mine)
+    except RuntimeError as e:
+        raise ValueError(f"{path}: the actor's weights do not fit the meta-controller's layers ({e})") from None
+    return actor.eval(), meta
+
+
+class MetaControllerAgent(Agent):
+    """The learned meta-controller of one variant (``tl``, ``t`` or ``l``); see the module docstring."""
+
+    name = "mc_tl"
+    variant = "tl"
+
+    def __init__(self, checkpoint: str | None = None) -> None:
+        self.checkpoint = str(checkpoint) if checkpoint else str(default_checkpoint(self.variant))
+        self._actor, meta = load_actor(self.checkpoint, self.variant)
+        self._controls = [NAMES.index(c) for c in meta["controls"]]
+        self._full = np.array([meta["fixed"].get(n, np.nan) for n in NAMES], np.float64)
+        self._low, self._high = np.asarray(ACTION_LOW, np.float64), np.asarray(ACTION_HIGH, np.float64)
+        if not all(np.isfinite(self._full[i]) for i in range(2) if i not in self._controls):
+            raise ValueError(f"{self.checkpoint}: mc_{self.variant} checkpoint without its fixed value")
+
+    def act(self, obs: Observation) -> MetaParams:
+        with torch.no_grad():
+            mean = self._actor(torch.as_tensor(obs.flat(), dtype=torch.float32)).numpy().reshape(-1)
+        a = self._full.copy()
+        a[self._controls] = mean
+        a = np.clip(a, self._low, self._high)
+        return MetaParams(float(a[0]), float(a[1]))
+
+
+class MCTAgent(MetaControllerAgent):
+    """MC(T): the time budget learned, the look-ahead fixed."""
+
+    name = "mc_t"
+    variant = "t"
+
+
+class MCLAgent(MetaControllerAgent):
+    """MC(L): the look-ahead learned, the time budget fixed."""
+
+    name = "mc_l"
+    variant = "l"
+
+
+class MCTLAgent(MetaControllerAgent):
+    """MC(T+L): both learned (the paper's meta-controller)."""
+
+    name = "mc_tl"
+    variant = "tl"

@@ -1,0 +1,305 @@
+"""Training the meta-controller (`dgbench train mc`): vectorized PPO, resumable, logged, plotted.
+
+Variants (paper, Sec. "Baselines"): ``tl`` controls both T_L and T_T (MC(T+L)); ``t`` controls
+the time budget T_T with the look-ahead fixed (MC(T)); ``l`` the look-ahead T_L with the time
+budget fixed (MC(L)). `VariantAction` is the action wrapper: the policy outputs 1 or 2 values
+and the environment always receives (T_L, T_T). The fixed value comes from an explicit option
+or from the grid search's tuned file; without either the run refuses to start.
+
+A run folder (default ``results/training/mc_<variant>/seed_<S>/``) holds ``checkpoint.zip``
+(SB3's file, plus ``dgbench_mc.json`` inside it: variant, fixed values, episodes, steps),
+``episodes.parquet`` (one row per finished episode: index, outcome, success, steps, wall time,
+std, running success rate over the past 1,000 episodes) and ``training_curve.png`` one level
+up (over all seed folders). Both files are written to a temporary name and renamed, at the
+end of every rollout and of the run, so killing the run loses at most the current rollout,
+and the log is cut back to the checkpoint's episode count on resume (the two always agree).
+
+Workers: with ``workers=1`` the environment lives in this process (`DummyVecEnv`: each
+episode already runs in a forked child); with more, SB3's `SubprocVecEnv` starts them with
+``forkserver`` (a clean process, not a fork of one holding torch threads), each building its
+own `MetaControlEnv`. Scenes: each (re)start seeds the environments from (seed, episodes
+so far), so a resumed run does not replay the scenes it has already seen. A run stops at
+``episodes`` finished episodes (or ``max_steps`` steps); an episode cut off by the stop is not
+logged, and a resumed run starts new episodes.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import time
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from ..agent import ACTION_HIGH, ACTION_LOW
+
+VARIANTS = ("t", "l", "tl")
+CONTROLS = {"tl": (0, 1), "t": (1,), "l": (0,)}  # which of (T_L, T_T) each variant's policy outputs
+META_NAME = "dgbench_mc.json"
+RUNNING = 1000  # the paper's running success window, episodes
+LOG_COLUMNS = ("episode", "outcome", "success", "steps", "wall_time", "std", "running_success")
+
+
+class TrainingError(RuntimeError):
+    """A training run that cannot start or resume; the message says what is wrong and the fix."""
+
+
+def default_out(variant: str, seed: int) -> Path:
+    return Path("results") / "training" / f"mc_{variant}" / f"seed_{seed}"
+
+
+def resolve_fixed(variant: str, look_ahead: float | None = None, time_budget: float | None = None) -> dict[str, float]:
+    """The fixed (uncontrolled) value of a variant: the explicit option, else the grid search's tuned file."""
+    if variant not in VARIANTS:
+        raise TrainingError(f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")
+    need = {"t": "look_ahead", "l": "time_budget", "tl": None}[variant]
+    if need is None:
+        return {}
+    given = look_ahead if need == "look_ahead" else time_budget
+    if given is None:
+        from ..tuning.tuned import COMMANDS, TunedFileError, default_path, read
+
+        path = default_path("grid_search")
+        option = "--fixed-look-ahead" if need == "look_ahead" else "--fixed-time-budget"
+        if not path.exists():
+            raise TrainingError(f"mc_{variant} needs a fixed {need.replace('_', ' ')}: pass {option} SECONDS, "
+                                f"or make {path} with `{COMMANDS['grid_search']}`")
+        try:
+            tuned = read(path, "grid_search")
+        except TunedFileError as e:
+            raise TrainingError(f"mc_{variant}: {e} (or pass {option} SECONDS)") from None
+        given = getattr(tuned, need)
+    index = 0 if need == "look_ahead" else 1
+    if not ACTION_LOW[index] <= float(given) <= ACTION_HIGH[index]:
+        raise TrainingError(f"fixed {need}={given} is outside [{ACTION_LOW[index]:g}, {ACTION_HIGH[index]:g}] s")
+    return {need: float(given)}
+
+
+class VariantAction(gym.ActionWrapper):
+    """The policy's 1 or 2 controlled values -> the environment's (T_L, T_T), the rest fixed."""
+
+    def __init__(self, env: gym.Env, variant: str, fixed: dict[str, float]):
+        super().__init__(env)
+        self.controls = CONTROLS[variant]
+        full = np.array([fixed.get("look_ahead", np.nan), fixed.get("time_budget", np.nan)], np.float32)
+        missing = [i for i in range(2) if i not in self.controls and not np.isfinite(full[i])]
+        if missing:
+            raise TrainingError(f"VariantAction({variant!r}): no fixed value for {['look_ahead', 'time_budget'][missing[0]]}")
+        self._full = full
+        idx = list(self.controls)
+        self.action_space = gym.spaces.Box(env.action_space.low[idx], env.action_space.high[idx], dtype=np.float32)
+
+    def action(self, action):
+        out = self._full.copy()
+        out[list(self.controls)] = np.asarray(action, np.float32).reshape(len(self.controls))
+        return out
+
+
+def make_env(variant: str, fixed: dict[str, float], setup: str = "blocks_3_6") -> gym.Env:
+    """One worker's environment (module-level so that forkserver workers can pickle the factory)."""
+    from .env import MetaControlEnv
+
+    env = MetaControlEnv(setup)
+    return env if variant == "tl" else VariantAction(env, variant, fixed)
+
+
+class _EnvFactory:
+    def __init__(self, variant, fixed, setup):
+        self.args = (variant, fixed, setup)
+
+    def __call__(self):
+        import torch
+
+        torch.set_num_threads(1)
+        return make_env(*self.args)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    variant: str
+    episodes: int  # total finished episodes to reach (a resumed run counts the ones already done)
+    workers: int = 1
+    seed: int = 0
+    out: Path | None = None
+    fixed: dict | None = None
+    setup: str = "blocks_3_6"
+    n_steps: int | None = None  # per worker per rollout (default: ppo.PPO_DEFAULTS)
+    batch_size: int | None = None
+    max_steps: int | None = None  # stop once the model has taken this many steps in all (tests, smoke runs)
+
+    @property
+    def folder(self) -> Path:
+        return Path(self.out) if self.out is not None else default_out(self.variant, self.seed)
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    folder: Path
+    episodes: int
+    steps: int
+    resumed_from: int  # steps of the checkpoint it resumed from (0 for a fresh run)
+    success_rate: float  # over the last RUNNING episodes
+
+
+def read_meta(path: str | os.PathLike) -> dict:
+    """The dgbench record inside a checkpoint zip."""
+    with zipfile.ZipFile(path) as z:
+        if META_NAME not in z.namelist():
+            raise TrainingError(f"{path}: not a dgbench meta-controller checkpoint (no {META_NAME} inside)")
+        return json.loads(z.read(META_NAME))
+
+
+def _atomic_save(model, path: Path, meta: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    buf = io.BytesIO()
+    model.save(buf)
+    with open(tmp, "wb") as f:
+        f.write(buf.getvalue())
+    with zipfile.ZipFile(tmp, "a") as z:
+        z.writestr(META_NAME, json.dumps(meta, indent=1))
+    os.replace(tmp, path)
+
+
+def _running(success: np.ndarray) -> np.ndarray:
+    c = np.concatenate([[0.0], np.cumsum(success, dtype=np.float64)])
+    i = np.arange(1, len(success) + 1)
+    return (c[i] - c[np.maximum(0, i - RUNNING)]) / np.minimum(i, RUNNING)
+
+
+def _write_log(rows: list[dict], path: Path) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    cols = {k: [r[k] for r in rows] for k in LOG_COLUMNS[:-1]}
+    cols["running_success"] = _running(np.asarray(cols["success"], np.float64)).tolist()
+    table = pa.table({"episode": pa.array(cols["episode"], pa.int64()), "outcome": pa.array(cols["outcome"], pa.string()),
+                      "success": pa.array(cols["success"], pa.bool_()), "steps": pa.array(cols["steps"], pa.int64()),
+                      "wall_time": pa.array(cols["wall_time"], pa.float64()), "std": pa.array(cols["std"], pa.float64()),
+                      "running_success": pa.array(cols["running_success"], pa.float64())})
+    tmp = path.with_name(path.name + ".tmp")
+    pq.write_table(table, tmp)
+    os.replace(tmp, path)
+
+
+def read_log(path: str | os.PathLike) -> list[dict]:
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(path).to_pydict()
+    return [{k: t[k][i] for k in LOG_COLUMNS[:-1]} for i in range(len(t["episode"]))]
+
+
+def train(config: TrainConfig, on_episode=None) -> TrainResult:
+    """Runs (or resumes) PPO until `config.episodes` episodes have finished; see the module docstring."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    from .ppo import McPolicy, StdSchedule, build_ppo, std_at
+
+    torch.set_num_threads(1)
+    if config.variant not in VARIANTS:
+        raise TrainingError(f"unknown variant {config.variant!r}; expected one of {', '.join(VARIANTS)}")
+    folder = config.folder
+    folder.mkdir(parents=True, exist_ok=True)
+    ckpt, log_path = folder / "checkpoint.zip", folder / "episodes.parquet"
+    meta = read_meta(ckpt) if ckpt.exists() else None
+    if meta is not None:
+        if meta["variant"] != config.variant:
+            raise TrainingError(f"{ckpt} is a mc_{meta['variant']} checkpoint, not mc_{config.variant}; use another --out")
+        fixed = meta["fixed"]
+        if config.fixed and any(abs(config.fixed.get(k, v) - v) > 1e-9 for k, v in fixed.items()):
+            raise TrainingError(f"{ckpt} was trained with fixed {fixed}, not {config.fixed}; use another --out")
+        rows = read_log(log_path)[: meta["episodes"]] if log_path.exists() else []
+        if len(rows) != meta["episodes"]:
+            raise TrainingError(f"{log_path} has {len(rows)} episodes but {ckpt} has {meta['episodes']}; the folder is damaged")
+    else:
+        fixed = config.fixed if config.fixed is not None else resolve_fixed(config.variant)
+        if config.variant != "tl" and not fixed:
+            raise TrainingError(f"mc_{config.variant} needs a fixed value")
+        rows = []
+    done0 = len(rows)
+    factory = _EnvFactory(config.variant, fixed, config.setup)
+    vec = DummyVecEnv([factory]) if config.workers == 1 else \
+        SubprocVecEnv([factory] * config.workers, start_method="forkserver")
+    env_seed = int(np.random.SeedSequence([config.seed, done0]).generate_state(1)[0] % 2**31)
+    overrides = {k: v for k, v in (("n_steps", config.n_steps), ("batch_size", config.batch_size)) if v is not None}
+    try:
+        if meta is not None:
+            model = PPO.load(ckpt, env=vec, device="cpu", custom_objects={"policy_class": McPolicy})
+            model.set_random_seed(env_seed)
+        else:
+            model = build_ppo(vec, env_seed, **overrides)
+        steps0 = int(model.num_timesteps)
+        schedule = StdSchedule(done0)
+        t_start = time.time() - (rows[-1]["wall_time"] if rows else 0.0)  # wall time counts across resumes
+        counts = np.zeros(config.workers, np.int64)
+
+        def save():
+            m = {"format": "dgbench.mc/1", "variant": config.variant, "fixed": fixed, "episodes": len(rows),
+                 "steps": int(model.num_timesteps), "seed": config.seed, "setup": config.setup,
+                 "controls": [["look_ahead", "time_budget"][i] for i in CONTROLS[config.variant]]}
+            _write_log(rows, log_path)  # the log first: a checkpoint never counts episodes the log lacks
+            _atomic_save(model, ckpt, m)
+
+        class Recorder(BaseCallback):
+            def _on_step(self) -> bool:
+                counts[:] += 1
+                for i in np.flatnonzero(self.locals["dones"]):
+                    info = self.locals["infos"][i]
+                    rows.append({"episode": len(rows), "outcome": str(info.get("outcome", "")),
+                                 "success": bool(self.locals["rewards"][i] > 0), "steps": int(counts[i]),
+                                 "wall_time": time.time() - t_start, "std": std_at(len(rows))})
+                    counts[i] = 0
+                    if on_episode is not None:
+                        on_episode(rows[-1])
+                return len(rows) < config.episodes and (config.max_steps is None or model.num_timesteps < config.max_steps)
+
+            def _on_rollout_end(self) -> None:
+                save()
+
+        if len(rows) < config.episodes and (config.max_steps is None or steps0 < config.max_steps):
+            model.learn(total_timesteps=10**12, callback=CallbackList([schedule, Recorder()]), reset_num_timesteps=False)
+        save()
+    finally:
+        vec.close()
+    plot_curve(folder.parent)
+    success = np.asarray([r["success"] for r in rows[-RUNNING:]], np.float64)
+    return TrainResult(folder, len(rows), int(model.num_timesteps), steps0 if meta is not None else 0,
+                       float(success.mean()) if len(success) else float("nan"))
+
+
+def plot_curve(variant_dir: Path) -> Path | None:
+    """``training_curve.png`` in `variant_dir`: the running success rate, mean and spread over seed folders."""
+    logs = sorted(variant_dir.glob("seed_*/episodes.parquet"))
+    curves = [np.asarray([r["success"] for r in read_log(p)], np.float64) for p in logs]
+    curves = [_running(c) for c in curves if len(c)]
+    if not curves:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = min(len(c) for c in curves)
+    stack = np.stack([c[:n] for c in curves])
+    mean, sd = stack.mean(0), stack.std(0)
+    x = np.arange(1, n + 1)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(x, mean, label=f"mean of {len(curves)} seed(s)")
+    if len(curves) > 1:
+        ax.fill_between(x, mean - sd, mean + sd, alpha=0.3, label="±1 std over seeds")
+    ax.set(xlabel="episode", ylabel=f"success rate (past {RUNNING:,} episodes)", ylim=(0, 1), title=variant_dir.name)
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    path = variant_dir / "training_curve.png"
+    tmp = variant_dir / "training_curve.tmp.png"
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path

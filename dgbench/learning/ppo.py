@@ -1,0 +1,136 @@
+"""The meta-controller's PPO (paper, Sec. "Training"): LSTM actor and critic, a scheduled std.
+
+What is taken from stable-baselines3 and why. `stable_baselines3.PPO` supplies the algorithm
+(rollouts, GAE, the clipped surrogate, checkpoint files), which we do not want to re-derive.
+Its `ActorCriticPolicy` is kept whole except for its ``mlp_extractor``: `LstmExtractor` holds
+two *separate* networks over the observation reshaped to (HISTORY, OBS_DIM) = (5, 113), each
+an LSTM of hidden size 64 over the 5 iterations (oldest first) whose last output goes through
+one fully connected layer of 64 (tanh). SB3's own ``action_net`` (64 -> 2 means, or 1 for the
+MC(T)/MC(L) ablations) and ``value_net`` (64 -> 1) are the output layers. The features
+extractor is SB3's flatten, an identity on the flat (565,) observation.
+
+The standard deviation is not learned: the paper schedules it, 1 falling by 0.05 every 5,000
+finished episodes to 0.05, then constant (`std_at`). `McPolicy` freezes SB3's ``log_std``
+(no gradient) and `StdSchedule`, a callback, writes log(std) into it as episodes finish.
+The same std is used for both action dimensions, in seconds (the actions are not rescaled).
+
+Choices the paper does not state (`PPO_DEFAULTS`): learning rate 3e-4, 512 steps per worker
+per rollout, minibatches of 64, 10 epochs, clip range 0.2, GAE lambda 0.95, no entropy bonus
+(the std is fixed, so the entropy term would be a constant), value coefficient 0.5, gradient
+norm 0.5 (SB3's and CleanRL's defaults). No observation normalisation: the features are
+metres, radians, seconds and unit quaternions, all of order 1, and running statistics would
+have to ship with every checkpoint and agent. The action means start at the centre of the
+action box (4 s, 2 s), not at 0, so that early exploration covers the box rather than its
+corner. Actions outside the box are clipped by SB3 before they reach the environment.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import ActorCriticPolicy
+from torch import nn
+
+from ..agent import HISTORY, OBS_DIM
+
+HIDDEN = 64  # LSTM hidden size and the FC layer after it (paper)
+GAMMA = 0.95  # paper
+STD_START, STD_STEP, STD_END, STD_EVERY = 1.0, 0.05, 0.05, 5000  # paper: -0.05 per 5,000 episodes
+PPO_DEFAULTS = dict(learning_rate=3e-4, n_steps=512, batch_size=64, n_epochs=10, clip_range=0.2,
+                    gae_lambda=0.95, ent_coef=0.0, vf_coef=0.5, max_grad_norm=0.5)
+
+
+def std_at(episodes: int) -> float:
+    """The scheduled std after `episodes` finished episodes: 1, 0.95 from 5,000, ..., 0.05 from 95,000 on."""
+    if episodes < 0:
+        raise ValueError(f"std_at: episodes must be >= 0, got {episodes}")
+    steps = episodes // STD_EVERY
+    return max(STD_END, round(STD_START - STD_STEP * steps, 10))
+
+
+class LstmFc(nn.Module):
+    """An LSTM (hidden 64) over the 5 stacked iterations, then FC 64 + tanh on its last output."""
+
+    def __init__(self, hidden: int = HIDDEN):
+        super().__init__()
+        self.lstm = nn.LSTM(OBS_DIM, hidden, batch_first=True)
+        self.fc = nn.Sequential(nn.Linear(hidden, hidden), nn.Tanh())
+
+    def forward(self, flat: torch.Tensor) -> torch.Tensor:
+        out, _ = self.lstm(flat.reshape(-1, HISTORY, OBS_DIM))
+        return self.fc(out[:, -1])
+
+
+class LstmExtractor(nn.Module):
+    """SB3's ``mlp_extractor`` slot: separate actor and critic `LstmFc` networks (nothing shared)."""
+
+    def __init__(self, hidden: int = HIDDEN):
+        super().__init__()
+        self.actor, self.critic = LstmFc(hidden), LstmFc(hidden)
+        self.latent_dim_pi = self.latent_dim_vf = hidden
+
+    def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.actor(features), self.critic(features)
+
+    def forward_actor(self, features: torch.Tensor) -> torch.Tensor:
+        return self.actor(features)
+
+    def forward_critic(self, features: torch.Tensor) -> torch.Tensor:
+        return self.critic(features)
+
+
+class McPolicy(ActorCriticPolicy):
+    """`ActorCriticPolicy` with the `LstmExtractor`, a frozen (scheduled) std, means starting mid-box."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("log_std_init", math.log(STD_START))
+        super().__init__(*args, **kwargs)
+        self.log_std.requires_grad_(False)
+        with torch.no_grad():
+            centre = (self.action_space.low + self.action_space.high) / 2
+            self.action_net.bias.copy_(torch.as_tensor(centre, dtype=torch.float32))
+
+    def _build_mlp_extractor(self) -> None:
+        self.mlp_extractor = LstmExtractor()
+
+    def set_std(self, std: float) -> None:
+        """Every action dimension's std, in action units (seconds)."""
+        if not std > 0:
+            raise ValueError(f"set_std: std must be > 0, got {std}")
+        with torch.no_grad():
+            self.log_std.fill_(math.log(std))
+
+    @property
+    def std(self) -> float:
+        return float(torch.exp(self.log_std[0]))
+
+
+class StdSchedule(BaseCallback):
+    """Sets the policy's std from the number of finished episodes (`std_at`) at every step.
+
+    ``episodes`` starts at the count already finished (a resumed run) and counts the ``dones``
+    SB3 reports; the training driver reads it for its log.
+    """
+
+    def __init__(self, episodes: int = 0):
+        super().__init__()
+        self.episodes = int(episodes)
+
+    def _on_training_start(self) -> None:
+        self.model.policy.set_std(std_at(self.episodes))
+
+    def _on_step(self) -> bool:
+        self.episodes += int(np.sum(self.locals["dones"]))
+        self.model.policy.set_std(std_at(self.episodes))
+        return True
+
+
+def build_ppo(env, seed: int, **overrides):
+    """A fresh PPO on `env` (a VecEnv) with `McPolicy`, the paper's gamma and `PPO_DEFAULTS`."""
+    from stable_baselines3 import PPO
+
+    kwargs = {**PPO_DEFAULTS, **overrides}
+    return PPO(McPolicy, env, gamma=GAMMA, seed=seed, device="cpu", verbose=0, **kwargs)

@@ -1,0 +1,181 @@
+"""The PPO meta-controller: policy layers, the std schedule, the variant wrapper, training, the agents."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("stable_baselines3")
+import gymnasium as gym  # noqa: E402
+from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
+
+from dgbench.agent import ACTION_HIGH, ACTION_LOW, FLAT_DIM, IterationState, MetaParams, Observation  # noqa: E402
+from dgbench.learning.mc_train import (  # noqa: E402
+    TrainConfig, TrainingError, VariantAction, read_log, read_meta, resolve_fixed, train,
+)
+from dgbench.learning.ppo import GAMMA, LstmExtractor, StdSchedule, build_ppo, std_at  # noqa: E402
+
+torch.set_num_threads(1)
+
+
+class _Stub(gym.Env):
+    """A constant observation, episodes of 3 steps: the policy's shapes without the simulator."""
+
+    def __init__(self, n_actions: int = 2):
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (FLAT_DIM,), np.float32)
+        self.action_space = gym.spaces.Box(np.zeros(n_actions, np.float32), np.full(n_actions, 4, np.float32))
+        self.t, self.actions = 0, []
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(FLAT_DIM, np.float32), {}
+
+    def step(self, action):
+        self.actions.append(np.asarray(action))
+        self.t += 1
+        return np.zeros(FLAT_DIM, np.float32), 0.0, self.t >= 3, False, {"outcome": "collision"}
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_policy_shapes_and_separate_lstm_actor_critic(n):
+    model = build_ppo(DummyVecEnv([lambda: _Stub(n)]), seed=0, n_steps=8, batch_size=8)
+    p = model.policy
+    assert model.gamma == GAMMA == 0.95
+    ex = p.mlp_extractor
+    assert isinstance(ex, LstmExtractor) and ex.actor is not ex.critic
+    for net in (ex.actor, ex.critic):
+        assert net.lstm.input_size == 113 and net.lstm.hidden_size == 64 and net.lstm.num_layers == 1
+        assert net.fc[0].in_features == 64 and net.fc[0].out_features == 64
+    assert ex.actor.lstm.weight_ih_l0.data_ptr() != ex.critic.lstm.weight_ih_l0.data_ptr()
+    obs = torch.randn(7, FLAT_DIM)
+    dist = p.get_distribution(obs)
+    assert dist.distribution.mean.shape == (7, n)
+    assert p.predict_values(obs).shape == (7, 1)
+    assert not p.log_std.requires_grad  # scheduled, not learned
+    # the critic does not depend on the actor's weights
+    v0 = p.predict_values(obs).detach().clone()
+    with torch.no_grad():
+        ex.actor.lstm.weight_ih_l0.add_(1.0)
+    assert torch.equal(p.predict_values(obs), v0)
+
+
+def test_std_schedule():
+    assert std_at(0) == 1.0 and std_at(4999) == 1.0
+    assert std_at(5000) == pytest.approx(0.95) and std_at(10000) == pytest.approx(0.90)
+    assert std_at(94999) == pytest.approx(0.10)
+    assert std_at(95000) == pytest.approx(0.05) and std_at(10**7) == pytest.approx(0.05)
+    assert min(std_at(e) for e in range(0, 200000, 1000)) >= 0.05 - 1e-12
+    with pytest.raises(ValueError):
+        std_at(-1)
+
+
+def test_callback_applies_the_schedule():
+    model = build_ppo(DummyVecEnv([_Stub]), seed=0, n_steps=8, batch_size=8)
+    cb = StdSchedule(episodes=94_999)  # a resumed run: the next finished episode crosses 95,000
+    model.learn(total_timesteps=8, callback=cb)
+    assert cb.episodes >= 95_000
+    assert model.policy.std == pytest.approx(0.05)
+    cb = StdSchedule(episodes=4_998)
+    model.learn(total_timesteps=8, callback=cb, reset_num_timesteps=False)
+    assert model.policy.std == pytest.approx(0.95)
+
+
+@pytest.mark.parametrize("variant, given, expected", [
+    ("tl", [1.5, 0.5], [1.5, 0.5]),
+    ("t", [0.7], [2.0, 0.7]),  # MC(T): T_L fixed at 2.0, the policy gives T_T
+    ("l", [6.0], [6.0, 1.0]),  # MC(L): T_T fixed at 1.0, the policy gives T_L
+])
+def test_variant_wrapper_maps_actions(variant, given, expected):
+    base = _Stub(2)
+    base.action_space = gym.spaces.Box(np.asarray(ACTION_LOW, np.float32), np.asarray(ACTION_HIGH, np.float32))
+    env = base if variant == "tl" else VariantAction(base, variant, {"look_ahead": 2.0, "time_budget": 1.0})
+    assert env.action_space.shape == (len(given),)
+    env.reset(seed=0)
+    env.step(np.asarray(given, np.float32))
+    np.testing.assert_allclose(base.actions[-1], expected)
+    if variant == "t":
+        assert env.action_space.high.tolist() == [4.0]
+    if variant == "l":
+        assert env.action_space.high.tolist() == [8.0]
+
+
+def test_fixed_value_needs_an_option_or_the_tuned_file(monkeypatch, tmp_path):
+    import dgbench.tuning.tuned as tuned
+
+    monkeypatch.setattr(tuned, "default_path", lambda method: tmp_path / "grid_search.json")
+    assert resolve_fixed("tl") == {}
+    assert resolve_fixed("t", look_ahead=2.5) == {"look_ahead": 2.5}
+    with pytest.raises(TrainingError, match="--fixed-time-budget.*grid_search.json.*dgbench tune grid"):
+        resolve_fixed("l")
+    with pytest.raises(TrainingError, match="outside"):
+        resolve_fixed("l", time_budget=9.0)
+    with pytest.raises(TrainingError, match="no fixed value for look_ahead"):
+        VariantAction(_Stub(2), "t", {})
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """A 24-step run of mc_tl on the real environment, then a resume to 48 steps."""
+    out = tmp_path_factory.mktemp("mc") / "mc_tl" / "seed_0"
+    first = train(TrainConfig("tl", episodes=10**6, out=out, n_steps=8, batch_size=8, max_steps=24))
+    second = train(TrainConfig("tl", episodes=10**6, out=out, n_steps=8, batch_size=8, max_steps=48))
+    return out, first, second
+
+
+def test_tiny_run_writes_checkpoint_and_log_and_resumes(tiny_run):
+    out, first, second = tiny_run
+    assert first.steps >= 24 and first.resumed_from == 0
+    assert second.resumed_from == first.steps and second.steps >= 48 > first.steps  # the step counter continues
+    meta = read_meta(out / "checkpoint.zip")
+    assert meta["variant"] == "tl" and meta["steps"] == second.steps and meta["episodes"] == second.episodes
+    rows = read_log(out / "episodes.parquet")
+    assert len(rows) == second.episodes
+    assert [r["episode"] for r in rows] == list(range(len(rows)))
+    assert all(r["std"] == 1.0 and r["steps"] >= 1 for r in rows)
+    assert not list(out.glob("*.tmp"))
+
+
+def test_curve_over_seed_folders(tmp_path):
+    from dgbench.learning.mc_train import _write_log, plot_curve
+
+    for seed, n in ((0, 30), (1, 20)):
+        (tmp_path / f"seed_{seed}").mkdir()
+        rows = [{"episode": i, "outcome": "success", "success": i % 2 == 0, "steps": 5, "wall_time": float(i), "std": 1.0}
+                for i in range(n)]
+        _write_log(rows, tmp_path / f"seed_{seed}" / "episodes.parquet")
+    running = [r["running_success"] for r in __import__("pyarrow.parquet").parquet.read_table(
+        tmp_path / "seed_0" / "episodes.parquet").to_pylist()]
+    assert running[0] == 1.0 and running[1] == 0.5 and running[-1] == pytest.approx(0.5)
+    assert plot_curve(tmp_path) == tmp_path / "training_curve.png" and (tmp_path / "training_curve.png").stat().st_size > 0
+
+
+def test_resume_refuses_another_variant(tiny_run):
+    out, _, _ = tiny_run
+    with pytest.raises(TrainingError, match="mc_tl checkpoint"):
+        train(TrainConfig("t", episodes=1, out=out, fixed={"look_ahead": 2.0}, max_steps=1))
+
+
+def test_agent_from_the_tiny_run(tiny_run):
+    from stable_baselines3 import PPO
+
+    from agents.mc import MCLAgent, MCTLAgent
+
+    out, _, _ = tiny_run
+    agent = MCTLAgent(checkpoint=str(out / "checkpoint.zip"))
+    obs = Observation.from_history([IterationState.zeros()])
+    p = agent.act(obs)
+    assert isinstance(p, MetaParams)
+    assert ACTION_LOW[0] <= p.look_ahead <= ACTION_HIGH[0] and ACTION_LOW[1] <= p.time_budget <= ACTION_HIGH[1]
+    mean = PPO.load(out / "checkpoint.zip", device="cpu").predict(obs.flat(), deterministic=True)[0]
+    np.testing.assert_allclose([p.look_ahead, p.time_budget], np.clip(mean, ACTION_LOW, ACTION_HIGH), atol=1e-5)
+    with pytest.raises(ValueError, match="mc_tl checkpoint; this agent is mc_l"):
+        MCLAgent(checkpoint=str(out / "checkpoint.zip"))
+
+
+def test_agent_without_checkpoint_says_how_to_make_one():
+    from agents.mc import MCTLAgent
+
+    with pytest.raises(ValueError, match=r"no checkpoint at .*tl\.zip.*dgbench train mc --variant tl"):
+        MCTLAgent()
