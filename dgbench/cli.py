@@ -298,6 +298,40 @@ def train_predictor(seed, epochs, trajectories, out, checkpoints, resume) -> Non
     console.print(f"wrote [bold]{weights}[/] and {record} in {result.wall_seconds:.0f} s")
 
 
+
+@train.command("mc")
+@click.option("--variant", required=True, type=click.Choice(["t", "l", "tl"]),
+              help="tl: MC(T+L), both; t: MC(T), time budget only; l: MC(L), look-ahead only.")
+@click.option("--episodes", required=True, type=click.IntRange(min=1), help="Finished episodes to reach (counting a resumed run's).")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Environment worker processes.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--out", "out", type=click.Path(path_type=Path), default=None,
+              help="Run folder (default: results/training/mc_<variant>/seed_<S>/); resumes from its checkpoint.")
+@click.option("--fixed-look-ahead", type=float, default=None, help="MC(T)'s fixed T_L, s (default: the grid search's tuned pair).")
+@click.option("--fixed-time-budget", type=float, default=None, help="MC(L)'s fixed T_T, s (default: the grid search's tuned pair).")
+@click.option("--n-steps", type=click.IntRange(min=2), default=None, help="PPO steps per worker per rollout (default 512).")
+@click.option("--max-steps", type=click.IntRange(min=1), default=None, help="Also stop at this many environment steps in all.")
+def train_mc(variant, episodes, workers, seed, out, fixed_look_ahead, fixed_time_budget, n_steps, max_steps) -> None:
+    """Trains the PPO meta-controller (paper: LSTM actor and critic, scheduled std, gamma 0.95)."""
+    from .learning.mc_train import TrainConfig, TrainingError, resolve_fixed
+    from .learning.mc_train import train as run_training
+
+    try:
+        fixed = resolve_fixed(variant, fixed_look_ahead, fixed_time_budget)
+        config = TrainConfig(variant, episodes, workers, seed, out, fixed, n_steps=n_steps,
+                             batch_size=min(64, n_steps * workers) if n_steps else None, max_steps=max_steps)
+        console.print(f"[bold]mc_{variant}[/] seed {seed}: {episodes:,} episodes, {workers} worker(s) -> {config.folder}"
+                      + (f" (fixed {fixed})" if fixed else ""))
+        result = run_training(config, lambda r: console.print(
+            f"episode {r['episode']:6d}: {r['outcome']:<18} {r['steps']:4d} steps, std {r['std']:.2f}") if r["episode"] % 10 == 0 else None)
+    except TrainingError as e:
+        _fail(str(e))
+    resumed = f", resumed from step {result.resumed_from:,}" if result.resumed_from else ""
+    rate = (f"success over the last {min(result.episodes, 1000):,}: {result.success_rate:.1%}" if result.episodes
+            else "no episode finished yet")
+    console.print(f"{result.episodes:,} episodes, {result.steps:,} steps{resumed}; {rate}. "
+                  f"Checkpoint, log and curve in {result.folder}")
+
 @main.group("eval")
 def eval_group() -> None:
     """Evaluates the learned components against their baselines."""

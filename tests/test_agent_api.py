@@ -49,6 +49,9 @@ BUILTINS = {
     "bo": "agents.bo:BOAgent",
     "online_ik": "agents.online_ik:OnlineIKAgent",
     "online_reachability": "agents.online_reachability:OnlineReachabilityAgent",
+    "mc_t": "agents.mc:MCTAgent",
+    "mc_l": "agents.mc:MCLAgent",
+    "mc_tl": "agents.mc:MCTLAgent",
 }
 
 

@@ -179,3 +179,16 @@ def test_agent_without_checkpoint_says_how_to_make_one():
 
     with pytest.raises(ValueError, match=r"no checkpoint at .*tl\.zip.*dgbench train mc --variant tl"):
         MCTLAgent()
+
+
+def test_cli_train_mc_needs_a_fixed_value(monkeypatch, tmp_path):
+    from click.testing import CliRunner
+
+    import dgbench.tuning.tuned as tuned
+    from dgbench.cli import main
+
+    monkeypatch.setattr(tuned, "default_path", lambda method: tmp_path / "grid_search.json")
+    r = CliRunner().invoke(main, ["train", "mc", "--variant", "t", "--episodes", "5", "--out", str(tmp_path / "run")])
+    assert r.exit_code == 2
+    assert "--fixed-look-ahead" in r.output and "dgbench tune grid" in r.output
+    assert not (tmp_path / "run").exists()
