@@ -313,15 +313,14 @@ def train_predictor(seed, epochs, trajectories, out, checkpoints, resume) -> Non
 @click.option("--max-steps", type=click.IntRange(min=1), default=None, help="Also stop at this many environment steps in all.")
 def train_mc(variant, episodes, workers, seed, out, fixed_look_ahead, fixed_time_budget, n_steps, max_steps) -> None:
     """Trains the PPO meta-controller (paper: LSTM actor and critic, scheduled std, gamma 0.95)."""
-    from .learning.mc_train import TrainConfig, TrainingError, resolve_fixed
+    from .learning.mc_train import TrainConfig, TrainingError
     from .learning.mc_train import train as run_training
 
+    fixed = {k: v for k, v in (("look_ahead", fixed_look_ahead), ("time_budget", fixed_time_budget)) if v is not None}
     try:
-        fixed = resolve_fixed(variant, fixed_look_ahead, fixed_time_budget)
         config = TrainConfig(variant, episodes, workers, seed, out, fixed, n_steps=n_steps,
                              batch_size=min(64, n_steps * workers) if n_steps else None, max_steps=max_steps)
-        console.print(f"[bold]mc_{variant}[/] seed {seed}: {episodes:,} episodes, {workers} worker(s) -> {config.folder}"
-                      + (f" (fixed {fixed})" if fixed else ""))
+        console.print(f"[bold]mc_{variant}[/] seed {seed}: {episodes:,} episodes, {workers} worker(s) -> {config.folder}")
         result = run_training(config, lambda r: console.print(
             f"episode {r['episode']:6d}: {r['outcome']:<18} {r['steps']:4d} steps, std {r['std']:.2f}") if r["episode"] % 10 == 0 else None)
     except TrainingError as e:

@@ -192,3 +192,15 @@ def test_cli_train_mc_needs_a_fixed_value(monkeypatch, tmp_path):
     assert r.exit_code == 2
     assert "--fixed-look-ahead" in r.output and "dgbench tune grid" in r.output
     assert not (tmp_path / "run").exists()
+
+
+def test_resume_keeps_the_checkpoints_fixed_value(monkeypatch, tmp_path):
+    import dgbench.tuning.tuned as tuned
+
+    monkeypatch.setattr(tuned, "default_path", lambda method: tmp_path / "grid_search.json")  # no tuned file
+    out = tmp_path / "mc_l" / "seed_0"
+    train(TrainConfig("l", episodes=10**6, out=out, fixed={"time_budget": 1.0}, n_steps=8, batch_size=8, max_steps=8))
+    r = train(TrainConfig("l", episodes=10**6, out=out, n_steps=8, batch_size=8, max_steps=16))  # no option needed now
+    assert r.resumed_from == 8 and read_meta(out / "checkpoint.zip")["fixed"] == {"time_budget": 1.0}
+    with pytest.raises(TrainingError, match="trained with fixed"):
+        train(TrainConfig("l", episodes=10**6, out=out, fixed={"time_budget": 2.0}, max_steps=24))

@@ -4,7 +4,8 @@ Variants (paper, Sec. "Baselines"): ``tl`` controls both T_L and T_T (MC(T+L)); 
 the time budget T_T with the look-ahead fixed (MC(T)); ``l`` the look-ahead T_L with the time
 budget fixed (MC(L)). `VariantAction` is the action wrapper: the policy outputs 1 or 2 values
 and the environment always receives (T_L, T_T). The fixed value comes from an explicit option
-or from the grid search's tuned file; without either the run refuses to start.
+or from the grid search's tuned file; without either the run refuses to start. A resumed run
+keeps the checkpoint's fixed value (and its PPO settings; ``n_steps`` then has no effect).
 
 A run folder (default ``results/training/mc_<variant>/seed_<S>/``) holds ``checkpoint.zip``
 (SB3's file, plus ``dgbench_mc.json`` inside it: variant, fixed values, episodes, steps),
@@ -126,7 +127,7 @@ class TrainConfig:
     workers: int = 1
     seed: int = 0
     out: Path | None = None
-    fixed: dict | None = None
+    fixed: dict | None = None  # explicit fixed values ({"look_ahead": s} / {"time_budget": s}); else the tuned file
     setup: str = "blocks_3_6"
     n_steps: int | None = None  # per worker per rollout (default: ppo.PPO_DEFAULTS)
     batch_size: int | None = None
@@ -206,7 +207,6 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
     if config.variant not in VARIANTS:
         raise TrainingError(f"unknown variant {config.variant!r}; expected one of {', '.join(VARIANTS)}")
     folder = config.folder
-    folder.mkdir(parents=True, exist_ok=True)
     ckpt, log_path = folder / "checkpoint.zip", folder / "episodes.parquet"
     meta = read_meta(ckpt) if ckpt.exists() else None
     if meta is not None:
@@ -219,10 +219,10 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
         if len(rows) != meta["episodes"]:
             raise TrainingError(f"{log_path} has {len(rows)} episodes but {ckpt} has {meta['episodes']}; the folder is damaged")
     else:
-        fixed = config.fixed if config.fixed is not None else resolve_fixed(config.variant)
-        if config.variant != "tl" and not fixed:
-            raise TrainingError(f"mc_{config.variant} needs a fixed value")
+        given = config.fixed or {}
+        fixed = resolve_fixed(config.variant, given.get("look_ahead"), given.get("time_budget"))
         rows = []
+    folder.mkdir(parents=True, exist_ok=True)
     done0 = len(rows)
     factory = _EnvFactory(config.variant, fixed, config.setup)
     vec = DummyVecEnv([factory]) if config.workers == 1 else \
