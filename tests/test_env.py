@@ -39,6 +39,19 @@ def test_passes_gymnasiums_env_checker(env):
     assert env.observation_space.shape == (565,)
 
 
+def test_works_in_a_process_that_has_planned(env):
+    """The episodes fork from the environment's own fresh server, not from this process."""
+    from dgbench.pipeline import motion_planner
+    from dgbench.pipeline.planning_scene import PlanningScene
+
+    from dgbench.setups import HOME
+
+    with PlanningScene() as scene:  # plan here first: this process can no longer seed OMPL
+        motion_planner.plan(scene, HOME, np.asarray(HOME) + 0.1, budget_checks=50)
+    obs, _ = env.reset(seed=4)
+    assert obs.shape == (565,)
+
+
 def test_registered_under_its_id():
     assert ENV_ID in gym.registry
 
@@ -61,7 +74,9 @@ def test_same_seed_same_actions_same_episode(env):
 def test_scenes_come_from_the_training_seed_space(env):
     env.reset(seed=0)
     index = env.scene_index
-    trial = training_trial(SETUPS["blocks_3_6"], index, env._checker)
+    from dgbench.sim.clearance import RobotClearance
+
+    trial = training_trial(SETUPS["blocks_3_6"], index, RobotClearance())
     assert trial.seed == train_seed("blocks_3_6", index)
     frozen = {t.seed for t in load_setup("blocks_3_6").trials}
     assert trial.seed not in frozen

@@ -7,11 +7,11 @@ and 0 otherwise. An episode terminates on success, collision, knock-over or an e
 truncated at the end of the trajectory or the time cap.
 
 How a step runs. The episode loop calls its agent; here the agent is a proxy in another
-process. ``reset`` forks a child from this process, which seeds OMPL first (a trial plans in a
-fresh process, DESIGN.md § Determinism) and runs the benchmark's own episode; each time the
-episode asks its agent, the child sends the observation through a pipe and waits for the
-action that ``step`` sends. The episode is therefore exactly the benchmark's, and this process
-never plans. Scenes are drawn from the training seed space of the setup (never the frozen
+process. A server process, spawned fresh by the environment (so it never planned), forks one
+child per ``reset``; the child seeds OMPL first (a trial plans in a fresh process, DESIGN.md
+§ Determinism) and runs the benchmark's own episode. Each time the episode asks its agent, the
+child sends the observation through the environment's pipe and waits for the action that
+``step`` sends. The episode is therefore exactly the benchmark's. Scenes are drawn from the training seed space of the setup (never the frozen
 evaluation trials); the scene index comes from the environment's generator, seeded by
 ``reset(seed=...)``.
 
@@ -21,9 +21,8 @@ evaluation trials); the scene index comes from the environment's generator, seed
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
-import pickle
-import signal
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -53,26 +52,59 @@ class EpisodeEnd:
 
 
 class _PipeAgent(Agent):
-    """The episode's agent in the child: asks the parent for every action."""
+    """The episode's agent in the child: asks the environment for every action."""
 
     name = "meta_control_env"
 
-    def __init__(self, fd_out: int, fd_in: int):
-        self.out, self.inp = os.fdopen(fd_out, "wb"), os.fdopen(fd_in, "rb")
+    def __init__(self, conn):
+        self.conn = conn
 
     def act(self, obs):
-        _send(self.out, ("obs", obs.flat()))
-        action = pickle.load(self.inp)
+        self.conn.send(("obs", obs.flat()))
+        action = self.conn.recv()
+        if action is None:  # the environment was reset or closed mid-episode
+            raise SystemExit(0)
         return MetaParams(float(action[0]), float(action[1]))
 
 
-def _send(f, message) -> None:
-    pickle.dump(message, f)
-    f.flush()
+def _serve(conn, setup: str) -> None:
+    """The fork server, a fresh (spawned) process that never plans: per request, fork a child
+    that runs one episode talking to the environment over ``conn``, then report its exit."""
+    from ..pipeline.motion_planner import seed_ompl
+    from ..sim.assets import suppress_stderr
+    from ..sim.clearance import RobotClearance
+
+    with suppress_stderr():
+        import pybullet  # noqa: F401  (its build banner)
+    warm_up()
+    checker, grasps, prebuilt = RobotClearance(), load_grasps(), Prebuilt.build()
+    while True:
+        request = conn.recv()
+        if request is None:
+            return
+        trial = training_trial(SETUPS[setup], int(request), checker)
+        pid = os.fork()
+        if pid == 0:  # the child: the benchmark's episode, then leave without cleanup
+            code = 0
+            try:
+                seed_ompl(derive_seed(trial.seed, "planner"))
+                agent = _PipeAgent(conn)
+                r = run_episode(setup, trial, agent, agent.name, grasps[trial.object],
+                                EpisodeConfig(benchmark_version="training"), prebuilt=prebuilt).trial
+                conn.send(("end", EpisodeEnd(r.outcome, r.success, r.grasp_time, r.episode_time)))
+            except BaseException:  # noqa: BLE001  (an abort, or a failure the environment reports)
+                code = 1
+            os._exit(code)
+        _, status = os.waitpid(pid, 0)
+        conn.send(("exit", os.waitstatus_to_exitcode(status)))
 
 
 class MetaControlEnv(gym.Env):
-    """See the module docstring. ``setup``: the training setup (the paper trains on blocks_3_6)."""
+    """See the module docstring. ``setup``: the training setup (the paper trains on blocks_3_6).
+
+    Episodes are forked by a server process spawned fresh for this environment, so the
+    environment works in any process, also one that has planned before (OMPL's generator can be
+    seeded only in a process that never used it)."""
 
     metadata = {"render_modes": []}
 
@@ -82,13 +114,12 @@ class MetaControlEnv(gym.Env):
         self.setup = setup
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (FLAT_DIM,), np.float32)
         self.action_space = gym.spaces.Box(np.asarray(ACTION_LOW, np.float32), np.asarray(ACTION_HIGH, np.float32))
-        from ..sim.clearance import RobotClearance
-
-        warm_up()
-        self._checker = RobotClearance()
-        self._grasps = load_grasps()
-        self._prebuilt = Prebuilt.build()
-        self._child: tuple[int, object, object] | None = None  # pid, to-child, from-child
+        ctx = mp.get_context("spawn")
+        self._conn, theirs = ctx.Pipe()
+        self._server = ctx.Process(target=_serve, args=(theirs, setup), daemon=True, name="dgbench-env-server")
+        self._server.start()
+        theirs.close()
+        self._running = False  # an episode is in progress
         self._last = np.zeros(FLAT_DIM, np.float32)
         self.scene_index: int | None = None
 
@@ -96,11 +127,11 @@ class MetaControlEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        self._stop_child()
+        self._abort()
         index = int(self.np_random.integers(SCENES)) if not options or "scene" not in options else int(options["scene"])
         self.scene_index = index
-        trial = training_trial(SETUPS[self.setup], index, self._checker)
-        self._start_child(trial)
+        self._conn.send(index)
+        self._running = True
         kind, payload = self._receive()
         if kind != "obs":  # an episode that ends before its first decision cannot happen
             raise RuntimeError(f"scene {index}: the episode ended before its first iteration ({payload})")
@@ -108,73 +139,58 @@ class MetaControlEnv(gym.Env):
         return payload, {"scene": index}
 
     def step(self, action):
-        if self._child is None:
+        if not self._running:
             raise RuntimeError("step() before reset(), or after the episode ended")
         a = np.asarray(action, dtype=np.float64).reshape(2)
-        _send(self._child[1], a)
+        self._conn.send(a)
         kind, payload = self._receive()
         if kind == "obs":
             self._last = payload
             return payload, 0.0, False, False, {}
         end: EpisodeEnd = payload
-        self._stop_child()
+        self._wait_exit()
         info = {"outcome": end.outcome, "grasp_time": end.grasp_time, "episode_time": end.episode_time,
                 "scene": self.scene_index}
         terminated = end.outcome in TERMINAL
         return self._last, float(end.success), terminated, not terminated, info
 
     def close(self):
-        self._stop_child()
+        if getattr(self, "_server", None) is not None:
+            try:
+                self._abort()
+                self._conn.send(None)
+            except (OSError, EOFError, BrokenPipeError):
+                pass
+            self._server.join(timeout=10)
+            if self._server.is_alive():
+                self._server.kill()
+            self._server = None
         super().close()
 
-    # ------------------------------------------------------------------ the child
-
-    def _start_child(self, trial) -> None:
-        down_r, down_w = os.pipe()  # parent -> child: actions
-        up_r, up_w = os.pipe()  # child -> parent: observations, the end
-        pid = os.fork()
-        if pid == 0:  # the child: run the benchmark's episode, then leave without cleanup
-            code = 0
-            try:
-                os.close(down_w)
-                os.close(up_r)
-                from ..pipeline.motion_planner import seed_ompl
-
-                seed_ompl(derive_seed(trial.seed, "planner"))
-                agent = _PipeAgent(up_w, down_r)
-                r = run_episode(self.setup, trial, agent, agent.name, self._grasps[trial.object],
-                                EpisodeConfig(benchmark_version="training"), prebuilt=self._prebuilt).trial
-                _send(agent.out, ("end", EpisodeEnd(r.outcome, r.success, r.grasp_time, r.episode_time)))
-            except BaseException:  # noqa: BLE001  (the parent sees the pipe close)
-                code = 1
-            os._exit(code)
-        os.close(down_r)
-        os.close(up_w)
-        self._child = (pid, os.fdopen(down_w, "wb"), os.fdopen(up_r, "rb"))
+    # ------------------------------------------------------------------ the episode process
 
     def _receive(self):
-        try:
-            return pickle.load(self._child[2])
-        except EOFError:
-            pid = self._child[0]
-            self._stop_child()
-            raise RuntimeError(f"scene {self.scene_index}: the episode process {pid} died without a result") from None
+        message = self._conn.recv()
+        if message[0] == "exit":  # the episode process ended without its result
+            self._running = False
+            raise RuntimeError(f"scene {self.scene_index}: the episode process died (exit code {message[1]}) "
+                               "without a result")
+        return message
 
-    def _stop_child(self) -> None:
-        if self._child is None:
+    def _wait_exit(self) -> None:
+        self._running = False
+        message = self._conn.recv()
+        if message[0] != "exit":
+            raise RuntimeError(f"scene {self.scene_index}: unexpected message {message[0]!r} after the episode's end")
+
+    def _abort(self) -> None:
+        """End an episode in progress: the child's next act() sees None and leaves."""
+        if not self._running:
             return
-        pid, to_child, from_child = self._child
-        self._child = None
-        for f in (to_child, from_child):
-            try:
-                f.close()
-            except OSError:
-                pass
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        os.waitpid(pid, 0)
+        self._conn.send(None)
+        while self._conn.recv()[0] != "exit":  # an observation sent meanwhile, then the exit
+            self._conn.send(None)
+        self._running = False
 
 
 def register() -> None:
