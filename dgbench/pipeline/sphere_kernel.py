@@ -22,7 +22,7 @@ from ..kinematics import A2, A3, D1, D5, D6, JOINT_ORIGINS, TOOL0_ORIGIN, _rpy_m
 _H = JOINT_ORIGINS[1][1][1]
 _SH, _EO, _W1 = JOINT_ORIGINS[1][0][1], -JOINT_ORIGINS[2][0][1], JOINT_ORIGINS[4][0][1]
 _T11, _T12, _T21, _T22 = (float(x) for x in _rpy_matrix(*TOOL0_ORIGIN)[1:3, 1:3].ravel())
-#: The chain's constants, in the order :func:`quick_free` reads them.
+#: The chain's constants, in the order :func:`frame_stack` reads them.
 CONSTANTS = np.array([_H, _SH, _EO, _W1, _T11, _T12, _T21, _T22, A2, A3, D1, D5, D6], dtype=np.float64)
 TABLE_SIZE = 4096  # as broad_phase._TABLE_SIZE
 
