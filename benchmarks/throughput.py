@@ -10,6 +10,10 @@ and times from inside the child, exclusively (nested calls are not counted twice
 - ik: closed-form IK solves, prediction: predictor calls, agent: the agent's act(),
 - rest: everything else (the episode loop, OMPL's own work, observations, contact queries).
 
+Besides (not a category, it overlaps them): the grasp execution's share, i.e. the time from
+the trigger to the lift (servoing, closing, lifting: 200 solver iterations a step), and the
+physics inside it; the part of an episode no planning speed-up touches.
+
 The physics-only floor is the same trial's world, freshly built, stepped for the episode's
 simulated time with nothing else (arm at rest); the ratio compute / floor says how far the
 episode is from the cost of its simulation alone.
@@ -44,6 +48,38 @@ class _Timers:
     def __init__(self) -> None:
         self.totals = {k: 0.0 for k in CATEGORIES}
         self._children: list[float] = []
+        self.grasp = {"grasp_phase": 0.0, "grasp_physics": 0.0, "grasps": 0}
+        self.in_grasp = False
+
+    def grasp_phase(self, fn):
+        """`fn` (the episode's grasp execution), its inclusive time counted as the grasp phase."""
+        timers = self
+
+        def timed(*a, **k):
+            timers.in_grasp, t0 = True, time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                timers.in_grasp = False
+                timers.grasp["grasp_phase"] += time.perf_counter() - t0
+                timers.grasp["grasps"] += 1
+
+        return timed
+
+    def physics(self, fn):
+        """The physics step, exclusively timed; inside the grasp phase also counted there."""
+        timers, step = self, self.wrap(fn, "physics")
+
+        def timed(*a, **k):
+            if not timers.in_grasp:
+                return step(*a, **k)
+            t0 = time.perf_counter()
+            try:
+                return step(*a, **k)
+            finally:
+                timers.grasp["grasp_physics"] += time.perf_counter() - t0
+
+        return timed
 
     def wrap(self, fn, key):
         timers = self
@@ -70,7 +106,10 @@ def _instrument(timers: _Timers) -> None:
     from dgbench.pipeline import planning_scene, predictor
     from dgbench.sim import world
 
-    pybullet.stepSimulation = timers.wrap(pybullet.stepSimulation, "physics")
+    from dgbench.pipeline import episode
+
+    pybullet.stepSimulation = timers.physics(pybullet.stepSimulation)
+    episode.Episode._execute_grasp = timers.grasp_phase(episode.Episode._execute_grasp)
     kinematics.ik = timers.wrap(kinematics.ik, "ik")
     scene = planning_scene.PlanningScene
     for name in ("is_valid", "first_invalid", "check_run"):  # newer ones may be missing in a baseline
@@ -112,6 +151,7 @@ def _child(trial, setup: str, agent, label: str, grasps, prebuilt=None) -> dict:
     total = time.perf_counter() - t0
     out = dict(timers.totals)
     out["rest"] = total - sum(out.values())
+    out.update(timers.grasp)
     out.update(total=total, sim=result.trial.episode_time, outcome=result.trial.outcome,
                n_checks=result.trial.collision_checks, floor=_floor(trial, result.trial.episode_time))
     return out
@@ -201,6 +241,9 @@ def profile(setup: str, agent_name: str, params: dict, n_trials: int, progress: 
         "wall_seconds": wall,
         "outcomes": {o: sum(x["outcome"] == o for x in rows) for o in sorted({x["outcome"] for x in rows})},
         "share": {k: sum(x[k] for x in rows) / total for k in CATEGORIES},
+        "grasp_phase_share": sum(x.get("grasp_phase", 0.0) for x in rows) / total,
+        "grasp_physics_share": sum(x.get("grasp_physics", 0.0) for x in rows) / total,
+        "grasp_executions": sum(x.get("grasps", 0) for x in rows),
     }
     return fig
 
@@ -251,6 +294,10 @@ def _table(figs: list[tuple[str, dict]]):
     for k in CATEGORIES:
         row(f"  share {k}", lambda f, k=k: f["share"][k], "{:.1%}", ratio=False)
         row(f"  s/episode {k}", lambda f, k=k: f["share"][k] * f["seconds_per_episode"], "{:.3f}")
+    row("grasp phase (overlaps the above)", lambda f: f.get("grasp_phase_share", 0.0), "{:.1%}", ratio=False)
+    row("  s/episode grasp phase", lambda f: f.get("grasp_phase_share", 0.0) * f["seconds_per_episode"], "{:.3f}")
+    row("  of it physics, s/episode", lambda f: f.get("grasp_physics_share", 0.0) * f["seconds_per_episode"], "{:.3f}")
+    row("grasp executions", lambda f: f.get("grasp_executions", 0), "{}", ratio=False)
     row("outcomes", lambda f: f["outcomes"], "{}", ratio=False)
     return t
 
