@@ -9,7 +9,7 @@ angular noise level, and a pose predictor that is told noisy yaw would not chang
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -29,6 +29,8 @@ class PoseHistory:
 
     times: np.ndarray  # (n,)
     poses: np.ndarray  # (n, 7) position + quaternion (x, y, z, w)
+    #: derived values computed once per history (e.g. the constant-velocity fit), by name
+    memo: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __len__(self) -> int:
         return len(self.times)
@@ -45,6 +47,7 @@ class Perception:
         self.rng = rng
         self._times: list[float] = []
         self._poses: list[np.ndarray] = []
+        self._history: PoseHistory | None = None
 
     def observe(self, t: float, true_position, true_quaternion) -> None:
         noisy = np.asarray(true_position, float) + self.rng.normal(0.0, POSITION_NOISE, 3)
@@ -52,9 +55,17 @@ class Perception:
         self._poses.append(np.concatenate([noisy, np.asarray(true_quaternion, float)]))
         if len(self._times) > HISTORY_LEN:
             del self._times[0], self._poses[0]
+        self._history = None
 
     def history(self) -> PoseHistory:
-        return PoseHistory(np.array(self._times), np.array(self._poses).reshape(-1, 7))
+        """The history up to the last frame: one read-only object per frame (the grasp's
+        tracking asks for it at every physics step, 15 times a frame)."""
+        if self._history is None:
+            times, poses = np.array(self._times), np.array(self._poses).reshape(-1, 7)
+            times.setflags(write=False)
+            poses.setflags(write=False)
+            self._history = PoseHistory(times, poses)
+        return self._history
 
     def estimate_obstacles(self, obstacles: tuple[Obstacle, ...]) -> tuple[Obstacle, ...]:
         """One noisy snapshot of the obstacles: positions and sizes perturbed, sizes kept

@@ -29,7 +29,14 @@ class Predictor(Protocol):
 def fit_velocity(history: PoseHistory) -> tuple[np.ndarray, np.ndarray]:
     """(position at the latest frame, velocity) of a least-squares line through the last
     `FIT_WINDOW` seconds of estimated positions; with fewer than `MIN_FRAMES` frames, their
-    mean and zero velocity."""
+    mean and zero velocity. Computed once per history (copies are returned)."""
+    fit = history.memo.get("fit_velocity")
+    if fit is None:
+        fit = history.memo["fit_velocity"] = _fit_velocity(history)
+    return fit[0].copy(), fit[1].copy()
+
+
+def _fit_velocity(history: PoseHistory) -> tuple[np.ndarray, np.ndarray]:
     t = history.times
     recent = t >= t[-1] - FIT_WINDOW - 1e-9
     ts, ps = t[recent], history.poses[recent, :3]
