@@ -518,7 +518,7 @@ def tune_bo(setup, iterations, trials, seed, initial, workers, out_dir, tuned_pa
         except (RuntimeError, ScenarioError) as e:  # HistoryError, WorkerStartError, another benchmark version
             _fail(str(e))
         bar.update(it_task, completed=iterations)
-    console.print(f"wrote {result.history_path}")
+    console.print(f"wrote {result.history_path}" + (f" and {result.plot_path}" if result.plot_path else ""))
     _write_tuned(to_tuned(spec, result, out_dir), tuned_path, force)
 
 

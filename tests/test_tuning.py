@@ -181,6 +181,7 @@ def test_bo_runs_resumes_by_replay_and_extends(quick_suite, tmp_path):
     rows = pq.read_table(tmp_path / HISTORY_FILE).to_pylist()
     assert len(rows) == 3 and rows[:2] == history and {p.replayed for p in seen} == {2}
     assert longer.best.success_rate >= first.best.success_rate
+    assert longer.plot_path == tmp_path / "bo_history.png" and longer.plot_path.read_bytes()[:4] == b"\x89PNG"
     record_ = bo_tuned(dataclasses.replace(spec, iterations=3), longer, tmp_path)
     path = tf.write(record_, tmp_path / "bo.json")
     assert BOAgent(tuned=str(path)).act(None) == MetaParams(longer.best.look_ahead, longer.best.time_budget)

@@ -40,6 +40,7 @@ from ..runner import RunProgress
 from .grid import PairScore, best, evaluate_pair, pair_run_spec, suite_version
 
 HISTORY_FILE = "history.parquet"
+HISTORY_PLOT = "bo_history.png"
 RUNS = "runs"
 DECIMALS = 3  # proposals are evaluated at millisecond resolution (short, stable labels)
 
@@ -125,6 +126,7 @@ class BOResult:
     best: PairScore
     history: pa.Table
     history_path: Path
+    plot_path: Path | None = None
 
 
 class HistoryError(RuntimeError):
@@ -230,7 +232,53 @@ def run_bo(spec: BOSpec, out_dir: str | os.PathLike, workers: int,
         out.mkdir(parents=True, exist_ok=True)
         write_parquet(pa.Table.from_pylist(rows, schema=HISTORY_SCHEMA), history_path)
     history = pa.Table.from_pylist(rows[: spec.iterations], schema=HISTORY_SCHEMA)
-    return BOResult(scores, best(scores), history, history_path)
+    return BOResult(scores, best(scores), history, history_path, draw_history(history, out / HISTORY_PLOT))
+
+
+def draw_history(history: pa.Table, path: Path) -> Path:
+    """The optimisation at a glance (PNG): each evaluation's success rate with its 95 %
+    interval and the best so far, by iteration; and where in the action space SMAC looked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = history.to_pylist()
+    if not rows:
+        raise ValueError("no evaluation to draw")
+    it = [r["iteration"] for r in rows]
+    sr = [r["success_rate"] for r in rows]
+    initial = [r["origin"].startswith("Initial") for r in rows]
+    top = best([_score_of(r) for r in rows])
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2), dpi=110)
+    for flag, colour, label in ((True, "tab:grey", "initial design"), (False, "tab:blue", "SMAC's proposals")):
+        pick = [i for i, f in enumerate(initial) if f == flag]
+        if pick:
+            ax.errorbar([it[i] for i in pick], [sr[i] for i in pick],
+                        yerr=[[sr[i] - rows[i]["ci_low"] for i in pick], [rows[i]["ci_high"] - sr[i] for i in pick]],
+                        fmt="o", ms=4, color=colour, ecolor=colour, alpha=0.8, elinewidth=0.8, label=label)
+    ax.step(it, [r["best_success_rate"] for r in rows], where="post", color="tab:red", label="best so far")
+    ax.set_xlabel("evaluation")
+    ax.set_ylabel(f"success rate ({rows[0]['trials_per_evaluation']} trials, 95% interval)")
+    ax.set_ylim(0.0, 1.0)
+    ax.legend(fontsize=8, loc="lower right")
+    points = bx.scatter([r["look_ahead"] for r in rows], [r["time_budget"] for r in rows], c=sr, cmap="viridis",
+                        vmin=0.0, vmax=1.0, s=36, edgecolors="k", linewidths=0.4)
+    bx.plot([top.look_ahead], [top.time_budget], marker="*", ms=16, color="tab:red", mec="k", linestyle="none",
+            label=f"best: T_L={top.look_ahead:g} s, T_T={top.time_budget:g} s ({top.success_rate:.2f})")
+    bx.set_xlim(LOOK_AHEAD_RANGE)
+    bx.set_ylim(TIME_BUDGET_RANGE)
+    bx.set_xlabel("look-ahead T_L (s)")
+    bx.set_ylabel("time budget T_T (s)")
+    bx.legend(fontsize=8, loc="upper right")
+    fig.colorbar(points, ax=bx, label="success rate")
+    fig.suptitle(f"BO (SMAC3) on {rows[0]['setup']}: {len(rows)} evaluations, seed {rows[0]['seed']}", fontsize=10)
+    fig.text(0.01, 0.005, rows[0]["benchmark_version"], fontsize=6, color="grey")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
 
 
 def _score_of(row: dict) -> PairScore:
