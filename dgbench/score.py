@@ -392,7 +392,8 @@ def _ours(scores: pa.Table) -> list[str]:
                 line += ["—", "—"]
                 continue
             mark = "" if r["complete"] else " †"
-            line += [_rate(r["success_rate"], r["ci_low"], r["ci_high"]) + mark, _time(r["grasp_time_mean"], r["grasp_time_std"])]
+            line += [_rate(r["success_rate"], r["ci_low"], r["ci_high"]) + mark + f"<br>n = {r['n_trials']}",
+                     _time(r["grasp_time_mean"], r["grasp_time_std"])]
         body.append(line)
     return _grid(header, body)
 
@@ -466,7 +467,7 @@ def leaderboard_markdown(scores: pa.Table, paper_table: dict | None = None, note
         out += _versions(scores) + [""] + _ours(scores) + [""]
         out += [
             "Success rate: successes over all trials of the run (errors count as failures), with the 95 % "
-            "Wilson score interval. Grasping time: mean ± sample standard deviation over **successful trials "
+            "Wilson score interval; n: the trials scored (the first n of the setup's frozen trials). Grasping time: mean ± sample standard deviation over **successful trials "
             "only**. — : no results.",
         ]
         incomplete = [r for r in scores.to_pylist() if not r["complete"]]

@@ -132,6 +132,7 @@ def test_incomplete_runs_are_marked(tmp_path):
     text = leaderboard_markdown(score(tmp_path, write=False))
     assert "† Incomplete" in text and "`blocks_3_6/bo`: 6 of 2000 trials" in text
     assert "0.500 [" in text and "] †" in text
+    assert "] †<br>n = 6 |" in text
 
 
 def test_missing_run_json_is_incomplete(tmp_path):
