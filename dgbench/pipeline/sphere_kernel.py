@@ -93,13 +93,12 @@ def _corner_inside(F, r0, M, b, hx, hy, hz, f0, f1, facets, depth):
         ly = hy if corner & 2 else -hy
         lz = hz if corner & 4 else -hz
         # box frame -> S: x = R^T (local - t); S -> carrier: y = A^T (x - o)
-        x = np.empty(3)
-        for j in range(3):
-            x[j] = (M[b, 0, j] * (lx - M[b, 0, 3]) + M[b, 1, j] * (ly - M[b, 1, 3]) + M[b, 2, j] * (lz - M[b, 2, 3])
-                    - F[r0 + j, 3])
-        y0 = F[r0, 0] * x[0] + F[r0 + 1, 0] * x[1] + F[r0 + 2, 0] * x[2]
-        y1 = F[r0, 1] * x[0] + F[r0 + 1, 1] * x[1] + F[r0 + 2, 1] * x[2]
-        y2 = F[r0, 2] * x[0] + F[r0 + 1, 2] * x[1] + F[r0 + 2, 2] * x[2]
+        x0 = M[b, 0, 0] * (lx - M[b, 0, 3]) + M[b, 1, 0] * (ly - M[b, 1, 3]) + M[b, 2, 0] * (lz - M[b, 2, 3]) - F[r0, 3]
+        x1 = M[b, 0, 1] * (lx - M[b, 0, 3]) + M[b, 1, 1] * (ly - M[b, 1, 3]) + M[b, 2, 1] * (lz - M[b, 2, 3]) - F[r0 + 1, 3]
+        x2 = M[b, 0, 2] * (lx - M[b, 0, 3]) + M[b, 1, 2] * (ly - M[b, 1, 3]) + M[b, 2, 2] * (lz - M[b, 2, 3]) - F[r0 + 2, 3]
+        y0 = F[r0, 0] * x0 + F[r0 + 1, 0] * x1 + F[r0 + 2, 0] * x2
+        y1 = F[r0, 1] * x0 + F[r0 + 1, 1] * x1 + F[r0 + 2, 1] * x2
+        y2 = F[r0, 2] * x0 + F[r0 + 1, 2] * x1 + F[r0 + 2, 2] * x2
         if _inside(y0, y1, y2, f0, f1, facets, depth):
             return True
     return False
@@ -115,77 +114,77 @@ def _inside(x, y, z, f0, f1, facets, depth):
 
 
 @njit(cache=True, nogil=True)
-def _relative(F, fa, fb):
-    """(R, t): frame fb's coordinates -> frame fa's, both carried in S by F."""
+def _relative(F, fa, fb, R):
+    """Fill R (3, 4) with frame fb's coordinates -> frame fa's (rotation R[:, :3], then the
+    translation R[:, 3]), both carried in S by F."""
     ra, rb = 3 * fa, 3 * fb
-    R = np.empty((3, 3))
-    t = np.empty(3)
     for i in range(3):
         for j in range(3):
             R[i, j] = F[ra, i] * F[rb, j] + F[ra + 1, i] * F[rb + 1, j] + F[ra + 2, i] * F[rb + 2, j]
-        t[i] = F[ra, i] * (F[rb, 3] - F[ra, 3]) + F[ra + 1, i] * (F[rb + 1, 3] - F[ra + 1, 3]) + F[ra + 2, i] * (F[rb + 2, 3] - F[ra + 2, 3])
-    return R, t
+        R[i, 3] = F[ra, i] * (F[rb, 3] - F[ra, 3]) + F[ra + 1, i] * (F[rb + 1, 3] - F[ra + 1, 3]) + F[ra + 2, i] * (F[rb + 2, 3] - F[ra + 2, 3])
 
 
 @njit(cache=True, nogil=True)
-def _points_inside(F, fa, fb, v0, v1, verts, f0, f1, facets, depth):
+def _points_inside(F, fa, fb, v0, v1, verts, f0, f1, facets, depth, R):
     """Whether a point of verts[v0:v1] (carried by fb) lies deeper than ``depth`` inside the
-    hull facets[f0:f1] (carried by fa)."""
-    R, t = _relative(F, fa, fb)
+    hull facets[f0:f1] (carried by fa). R (3, 4): scratch."""
+    _relative(F, fa, fb, R)
     for v in range(v0, v1):
         x, y, z = verts[v, 0], verts[v, 1], verts[v, 2]
-        px = R[0, 0] * x + R[0, 1] * y + R[0, 2] * z + t[0]
-        py = R[1, 0] * x + R[1, 1] * y + R[1, 2] * z + t[1]
-        pz = R[2, 0] * x + R[2, 1] * y + R[2, 2] * z + t[2]
+        px = R[0, 0] * x + R[0, 1] * y + R[0, 2] * z + R[0, 3]
+        py = R[1, 0] * x + R[1, 1] * y + R[1, 2] * z + R[1, 3]
+        pz = R[2, 0] * x + R[2, 1] * y + R[2, 2] * z + R[2, 3]
         if _inside(px, py, pz, f0, f1, facets, depth):
             return True
     return False
 
 
 @njit(cache=True, nogil=True)
-def _hulls_apart(F, fa, fb, v0, v1, verts, d0, d1, dirs, support, gap):
+def _hulls_apart(F, fa, fb, v0, v1, verts, d0, d1, dirs, support, gap, R, P):
     """Whether the hull of verts[v0:v1] (carried by frame fb) lies more than ``gap`` beyond
-    the support plane of another link (carried by fa) along one of dirs[d0:d1] (fa's frame)."""
-    R, t = _relative(F, fa, fb)
+    the support plane of another link (carried by fa) along one of dirs[d0:d1] (fa's frame).
+    R (3, 4), P (at least v1 - v0, 3): scratch."""
+    _relative(F, fa, fb, R)
     n = v1 - v0
-    P = np.empty((n, 3))
     for v in range(n):
         x, y, z = verts[v0 + v, 0], verts[v0 + v, 1], verts[v0 + v, 2]
         for i in range(3):
-            P[v, i] = R[i, 0] * x + R[i, 1] * y + R[i, 2] * z + t[i]
+            P[v, i] = R[i, 0] * x + R[i, 1] * y + R[i, 2] * z + R[i, 3]
     for d in range(d0, d1):
         nx, ny, nz = dirs[d, 0], dirs[d, 1], dirs[d, 2]
-        low = 1e300
+        # The lowest h exceeds the bound exactly when no h is at or below it: stop at the
+        # first one that is (the same h, so the same answer as taking the minimum first).
+        bound = support[d] + gap
+        apart = True
         for v in range(n):
-            h = P[v, 0] * nx + P[v, 1] * ny + P[v, 2] * nz
-            if h < low:
-                low = h
-        if low > support[d] + gap:
+            if P[v, 0] * nx + P[v, 1] * ny + P[v, 2] * nz <= bound:
+                apart = False
+                break
+        if apart:
             return True
     return False
 
 
 @njit(cache=True, nogil=True)
-def _box_beyond_support(F, r0, M, b, hx, hy, hz, d0, d1, dirs, support, gap):
+def _box_beyond_support(F, r0, M, b, hx, hy, hz, d0, d1, dirs, support, gap, B):
     """Whether box b lies more than ``gap`` beyond the link's support plane along one of the
-    directions dirs[d0:d1] (in the carrier frame whose pose in S is F[r0:r0 + 3])."""
+    directions dirs[d0:d1] (in the carrier frame whose pose in S is F[r0:r0 + 3]). B (4, 3):
+    scratch."""
     # The box in S: x = R^T (local - t), R = M[b, :, :3], t = M[b, :, 3]; then in the carrier
     # frame y = A^T (x - o), A = F[r0:r0 + 3, :3], o = F[r0:r0 + 3, 3].
-    xc = np.empty(3)
-    for j in range(3):
-        xc[j] = -(M[b, 0, j] * M[b, 0, 3] + M[b, 1, j] * M[b, 1, 3] + M[b, 2, j] * M[b, 2, 3]) - F[r0 + j, 3]
-    yc = np.empty(3)
-    ax = np.empty((3, 3))  # ax[i]: box axis i in the carrier frame
-    for j in range(3):
-        yc[j] = F[r0, j] * xc[0] + F[r0 + 1, j] * xc[1] + F[r0 + 2, j] * xc[2]
+    xc0 = -(M[b, 0, 0] * M[b, 0, 3] + M[b, 1, 0] * M[b, 1, 3] + M[b, 2, 0] * M[b, 2, 3]) - F[r0, 3]
+    xc1 = -(M[b, 0, 1] * M[b, 0, 3] + M[b, 1, 1] * M[b, 1, 3] + M[b, 2, 1] * M[b, 2, 3]) - F[r0 + 1, 3]
+    xc2 = -(M[b, 0, 2] * M[b, 0, 3] + M[b, 1, 2] * M[b, 1, 3] + M[b, 2, 2] * M[b, 2, 3]) - F[r0 + 2, 3]
+    for j in range(3):  # B[0]: the box's centre in the carrier frame, B[1 + i]: its axis i
+        B[0, j] = F[r0, j] * xc0 + F[r0 + 1, j] * xc1 + F[r0 + 2, j] * xc2
         for i in range(3):
-            ax[i, j] = F[r0, j] * M[b, i, 0] + F[r0 + 1, j] * M[b, i, 1] + F[r0 + 2, j] * M[b, i, 2]
+            B[1 + i, j] = F[r0, j] * M[b, i, 0] + F[r0 + 1, j] * M[b, i, 1] + F[r0 + 2, j] * M[b, i, 2]
     for d in range(d0, d1):
         nx, ny, nz = dirs[d, 0], dirs[d, 1], dirs[d, 2]
-        low = yc[0] * nx + yc[1] * ny + yc[2] * nz
-        low -= hx * abs(ax[0, 0] * nx + ax[0, 1] * ny + ax[0, 2] * nz)
-        low -= hy * abs(ax[1, 0] * nx + ax[1, 1] * ny + ax[1, 2] * nz)
-        low -= hz * abs(ax[2, 0] * nx + ax[2, 1] * ny + ax[2, 2] * nz)
+        low = B[0, 0] * nx + B[0, 1] * ny + B[0, 2] * nz
+        low -= hx * abs(B[1, 0] * nx + B[1, 1] * ny + B[1, 2] * nz)
+        low -= hy * abs(B[2, 0] * nx + B[2, 1] * ny + B[2, 2] * nz)
+        low -= hz * abs(B[3, 0] * nx + B[3, 1] * ny + B[3, 2] * nz)
         if low > support[d] + gap:
             return True
     return False
@@ -228,6 +227,14 @@ def classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_
     """
     F = np.empty((25, 4))
     frame_stack(q, k, F)
+    # Scratch for the helpers, allocated once a call: R (a relative pose), B (a box in a
+    # carrier frame), P (a link's points carried into another link's frame).
+    R = np.empty((3, 4))
+    B = np.empty((4, 3))
+    most = 0
+    for l in range(link_frame.shape[0]):
+        most = max(most, vstart[l + 1] - vstart[l])
+    P = np.empty((most, 3))
     H = k[0]
     a2 = H + q[1]
     a3 = a2 + q[2]
@@ -289,9 +296,15 @@ def classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_
                 if low <= ground_tolerance:
                     undecided = True
                 continue
+            hx, hy, hz = obs_half[3 * b], obs_half[3 * b + 1], obs_half[3 * b + 2]
+            # The link's support planes first: no vertex loop. A box beyond one of them
+            # holds no vertex (support[d] is the largest vertex coordinate along dirs[d], the
+            # box starts more than gap further), so none deeper than depth inside it: the
+            # vertex loop below could neither certify a collision nor change `separated`.
+            if _box_beyond_support(F, r0, M, b, hx, hy, hz, dstart[l], dstart[l + 1], dirs, support, gap, B):
+                continue
             lo0, lo1, lo2 = 1e300, 1e300, 1e300
             hi0, hi1, hi2 = -1e300, -1e300, -1e300
-            hx, hy, hz = obs_half[3 * b], obs_half[3 * b + 1], obs_half[3 * b + 2]
             kind = kinds[b]
             for v in range(vstart[l], vstart[l + 1]):
                 px = F[r0, 0] * verts[v, 0] + F[r0, 1] * verts[v, 1] + F[r0, 2] * verts[v, 2] + F[r0, 3]
@@ -313,8 +326,6 @@ def classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_
             separated = (lo0 > hx + gap or hi0 < -hx - gap or lo1 > hy + gap or hi1 < -hy - gap
                          or lo2 > hz + gap or hi2 < -hz - gap)
             if not separated:
-                separated = _box_beyond_support(F, r0, M, b, hx, hy, hz, dstart[l], dstart[l + 1], dirs, support, gap)
-            if not separated:
                 if kind == 0 and _corner_inside(F, r0, M, b, hx, hy, hz, fstart[l], fstart[l + 1], facets, depth):
                     return COLLIDING
                 undecided = True
@@ -335,12 +346,12 @@ def classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_
             if hulls[la, lb] == 0:
                 fa, fb = link_frame[la], link_frame[lb]
                 apart = (_hulls_apart(F, fa, fb, vstart[lb], vstart[lb + 1], verts, dstart[la], dstart[la + 1],
-                                      dirs, support, top_margin)
+                                      dirs, support, top_margin, R, P)
                          or _hulls_apart(F, fb, fa, vstart[la], vstart[la + 1], verts, dstart[lb], dstart[lb + 1],
-                                         dirs, support, top_margin))
+                                         dirs, support, top_margin, R, P))
                 if not apart and (
-                        _points_inside(F, fa, fb, vstart[lb], vstart[lb + 1], verts, fstart[la], fstart[la + 1], facets, depth)
-                        or _points_inside(F, fb, fa, vstart[la], vstart[la + 1], verts, fstart[lb], fstart[lb + 1], facets, depth)):
+                        _points_inside(F, fa, fb, vstart[lb], vstart[lb + 1], verts, fstart[la], fstart[la + 1], facets, depth, R)
+                        or _points_inside(F, fb, fa, vstart[la], vstart[la + 1], verts, fstart[lb], fstart[lb + 1], facets, depth, R)):
                     return COLLIDING  # a point of one hull deep inside the other: they overlap
                 hulls[la, lb] = 1 if apart else 2
             if hulls[la, lb] == 2:
