@@ -311,7 +311,9 @@ def train_predictor(seed, epochs, trajectories, out, checkpoints, resume) -> Non
 @click.option("--fixed-time-budget", type=float, default=None, help="MC(L)'s fixed T_T, s (default: the grid search's tuned pair).")
 @click.option("--n-steps", type=click.IntRange(min=2), default=None, help="PPO steps per worker per rollout (default 512).")
 @click.option("--max-steps", type=click.IntRange(min=1), default=None, help="Also stop at this many environment steps in all.")
-def train_mc(variant, episodes, workers, seed, out, fixed_look_ahead, fixed_time_budget, n_steps, max_steps) -> None:
+@click.option("--std-every", type=click.IntRange(min=1), default=None,
+              help="Episodes per 0.05 step of the action std (default: the paper's 5,000; a resumed run keeps its own).")
+def train_mc(variant, episodes, workers, seed, out, fixed_look_ahead, fixed_time_budget, n_steps, max_steps, std_every) -> None:
     """Trains the PPO meta-controller (paper: LSTM actor and critic, scheduled std, gamma 0.95)."""
     from .learning.mc_train import TrainConfig, TrainingError
     from .learning.mc_train import train as run_training
@@ -319,7 +321,8 @@ def train_mc(variant, episodes, workers, seed, out, fixed_look_ahead, fixed_time
     fixed = {k: v for k, v in (("look_ahead", fixed_look_ahead), ("time_budget", fixed_time_budget)) if v is not None}
     try:
         config = TrainConfig(variant, episodes, workers, seed, out, fixed, n_steps=n_steps,
-                             batch_size=min(64, n_steps * workers) if n_steps else None, max_steps=max_steps)
+                             batch_size=min(64, n_steps * workers) if n_steps else None, max_steps=max_steps,
+                             std_every=std_every)
         console.print(f"[bold]mc_{variant}[/] seed {seed}: {episodes:,} episodes, {workers} worker(s) -> {config.folder}")
         result = run_training(config, lambda r: console.print(
             f"episode {r['episode']:6d}: {r['outcome']:<18} {r['steps']:4d} steps, std {r['std']:.2f}") if r["episode"] % 10 == 0 else None)

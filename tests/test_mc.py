@@ -69,6 +69,11 @@ def test_std_schedule():
     assert min(std_at(e) for e in range(0, 200000, 1000)) >= 0.05 - 1e-12
     with pytest.raises(ValueError):
         std_at(-1)
+    # compressed: 0.05 per 500 episodes reaches the floor at 9,500
+    assert std_at(499, 500) == 1.0 and std_at(500, 500) == pytest.approx(0.95)
+    assert std_at(9_499, 500) == pytest.approx(0.10) and std_at(9_500, 500) == pytest.approx(0.05)
+    with pytest.raises(ValueError):
+        std_at(10, 0)
 
 
 def test_callback_applies_the_schedule():
@@ -155,6 +160,9 @@ def test_resume_refuses_another_variant(tiny_run):
     out, _, _ = tiny_run
     with pytest.raises(TrainingError, match="mc_tl checkpoint"):
         train(TrainConfig("t", episodes=1, out=out, fixed={"look_ahead": 2.0}, max_steps=1))
+    assert read_meta(out / "checkpoint.zip")["std_every"] == 5000  # the paper's, recorded
+    with pytest.raises(TrainingError, match="--std-every 5000, not 50"):
+        train(TrainConfig("tl", episodes=1, out=out, max_steps=1, std_every=50))
 
 
 def test_agent_from_the_tiny_run(tiny_run):

@@ -132,6 +132,7 @@ class TrainConfig:
     n_steps: int | None = None  # per worker per rollout (default: ppo.PPO_DEFAULTS)
     batch_size: int | None = None
     max_steps: int | None = None  # stop once the model has taken this many steps in all (tests, smoke runs)
+    std_every: int | None = None  # episodes per 0.05 step of the std (None: the paper's 5,000, or the checkpoint's)
 
     @property
     def folder(self) -> Path:
@@ -201,7 +202,7 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    from .ppo import McPolicy, StdSchedule, build_ppo, std_at
+    from .ppo import STD_EVERY, McPolicy, StdSchedule, build_ppo, std_at
 
     torch.set_num_threads(1)
     if config.variant not in VARIANTS:
@@ -215,12 +216,19 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
         fixed = meta["fixed"]
         if config.fixed and any(abs(config.fixed.get(k, v) - v) > 1e-9 for k, v in fixed.items()):
             raise TrainingError(f"{ckpt} was trained with fixed {fixed}, not {config.fixed}; use another --out")
+        every = int(meta.get("std_every", STD_EVERY))
+        if config.std_every is not None and config.std_every != every:
+            raise TrainingError(f"{ckpt} was trained with --std-every {every}, not {config.std_every}; "
+                                "leave the option out to resume, or use another --out")
         rows = read_log(log_path)[: meta["episodes"]] if log_path.exists() else []
         if len(rows) != meta["episodes"]:
             raise TrainingError(f"{log_path} has {len(rows)} episodes but {ckpt} has {meta['episodes']}; the folder is damaged")
     else:
         given = config.fixed or {}
         fixed = resolve_fixed(config.variant, given.get("look_ahead"), given.get("time_budget"))
+        every = STD_EVERY if config.std_every is None else int(config.std_every)
+        if every < 1:
+            raise TrainingError(f"--std-every {every}: expected at least 1 episode")
         rows = []
     folder.mkdir(parents=True, exist_ok=True)
     done0 = len(rows)
@@ -236,13 +244,13 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
         else:
             model = build_ppo(vec, env_seed, **overrides)
         steps0 = int(model.num_timesteps)
-        schedule = StdSchedule(done0)
+        schedule = StdSchedule(done0, every)
         t_start = time.time() - (rows[-1]["wall_time"] if rows else 0.0)  # wall time counts across resumes
         counts = np.zeros(config.workers, np.int64)
 
         def save():
             m = {"format": "dgbench.mc/1", "variant": config.variant, "fixed": fixed, "episodes": len(rows),
-                 "steps": int(model.num_timesteps), "seed": config.seed, "setup": config.setup,
+                 "steps": int(model.num_timesteps), "seed": config.seed, "setup": config.setup, "std_every": every,
                  "controls": [["look_ahead", "time_budget"][i] for i in CONTROLS[config.variant]]}
             _write_log(rows, log_path)  # the log first: a checkpoint never counts episodes the log lacks
             _atomic_save(model, ckpt, m)
@@ -254,7 +262,7 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
                     info = self.locals["infos"][i]
                     rows.append({"episode": len(rows), "outcome": str(info.get("outcome", "")),
                                  "success": bool(self.locals["rewards"][i] > 0), "steps": int(counts[i]),
-                                 "wall_time": time.time() - t_start, "std": std_at(len(rows))})
+                                 "wall_time": time.time() - t_start, "std": std_at(len(rows), every)})
                     counts[i] = 0
                     if on_episode is not None:
                         on_episode(rows[-1])

@@ -43,11 +43,14 @@ PPO_DEFAULTS = dict(learning_rate=3e-4, n_steps=512, batch_size=64, n_epochs=10,
                     gae_lambda=0.95, ent_coef=0.0, vf_coef=0.5, max_grad_norm=0.5)
 
 
-def std_at(episodes: int) -> float:
-    """The scheduled std after `episodes` finished episodes: 1, 0.95 from 5,000, ..., 0.05 from 95,000 on."""
+def std_at(episodes: int, every: int = STD_EVERY) -> float:
+    """The scheduled std after `episodes` finished episodes: 1, 0.95 from 5,000, ..., 0.05 from 95,000 on
+    (the paper's; ``every`` episodes per 0.05 step compresses it for a shorter training budget)."""
     if episodes < 0:
         raise ValueError(f"std_at: episodes must be >= 0, got {episodes}")
-    steps = episodes // STD_EVERY
+    if every < 1:
+        raise ValueError(f"std_at: every must be >= 1 episode, got {every}")
+    steps = episodes // every
     return max(STD_END, round(STD_START - STD_STEP * steps, 10))
 
 
@@ -115,16 +118,17 @@ class StdSchedule(BaseCallback):
     SB3 reports; the training driver reads it for its log.
     """
 
-    def __init__(self, episodes: int = 0):
+    def __init__(self, episodes: int = 0, every: int = STD_EVERY):
         super().__init__()
         self.episodes = int(episodes)
+        self.every = int(every)
 
     def _on_training_start(self) -> None:
-        self.model.policy.set_std(std_at(self.episodes))
+        self.model.policy.set_std(std_at(self.episodes, self.every))
 
     def _on_step(self) -> bool:
         self.episodes += int(np.sum(self.locals["dones"]))
-        self.model.policy.set_std(std_at(self.episodes))
+        self.model.policy.set_std(std_at(self.episodes, self.every))
         return True
 
 
