@@ -596,6 +596,17 @@ class BroadPhase:
                 self._k_wrist_table[f] = len(wrist_tables)
                 wrist_tables.append(table)
         self._k_wrist_tables = np.array(wrist_tables, dtype=float).reshape(-1, _TABLE_SIZE)
+        self._k_robot = sphere_kernel.pack(
+            k=sphere_kernel.CONSTANTS, centre=self._k_centre, frame=self._k_frame, obs=self._k_obs,
+            obs_link=self._k_obs_link, obs_ground=self._k_obs_ground, obs_r2=self._obs_r2, link_frame=self._k_link_frame,
+            vstart=self._k_vstart, verts=self._k_verts, dstart=self._k_dstart, dirs=self._k_dirs,
+            support=self._k_support, nfaces=self._k_nfaces, sphere_link=self._k_sphere_link, fstart=self._k_fstart,
+            facets=self._k_facets, self_a=self._self_a, self_b=self._self_b, self_r2=self._self_r2,
+            pair_plane=self._k_pair_plane, table_frames=self._k_table_frames, tables=self._k_tables,
+            above_base=self._above_base, forearm_top=self._k_forearm_top, wrist_z=self._k_wrist_z,
+            wrist_table=self._k_wrist_table, wrist_tables=self._k_wrist_tables, top_margin=CERTAIN_SELF_GAP,
+            gap=CERTAIN_GAP, depth=CERTAIN_DEPTH, ground_tolerance=GROUND_TOLERANCE,
+        )
         self.set_obstacles(())
 
     # ------------------------------------------------------------------ obstacles
@@ -735,15 +746,8 @@ class BroadPhase:
         return Residual(pairs, tuple(sorted(left)), tuple(ground))
 
     def _kernel_args(self) -> tuple:
-        return (
-            sphere_kernel.CONSTANTS, self._k_centre, self._k_frame, self._k_obs, self._k_obs_link,
-            self._k_obs_ground, self._obs_r2, self._obs_h, self._k_obs_half, self._k_kinds, self._k_link_frame,
-            self._k_vstart, self._k_verts, self._k_dstart, self._k_dirs, self._k_support, self._k_nfaces,
-            self._k_sphere_link, self._k_fstart, self._k_facets, self._self_a, self._self_b, self._self_r2,
-            self._k_pair_plane, self._k_table_frames, self._k_tables, self._above_base, self._k_forearm_top,
-            self._k_wrist_z, self._k_wrist_table, self._k_wrist_tables, CERTAIN_SELF_GAP, CERTAIN_GAP,
-            CERTAIN_DEPTH, GROUND_TOLERANCE,
-        )
+        """What :func:`.sphere_kernel.classify` reads after q: the robot's packed arrays, the obstacles."""
+        return (*self._k_robot, self._obs_h, self._k_obs_half, self._k_kinds)
 
     def classify(self, q: np.ndarray) -> int:
         """:data:`~.sphere_kernel.FREE`, ``COLLIDING`` or ``UNDECIDED`` (ask :meth:`check`

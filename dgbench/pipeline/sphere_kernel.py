@@ -191,7 +191,7 @@ def _box_beyond_support(F, r0, M, b, hx, hy, hz, d0, d1, dirs, support, gap, B):
 
 
 @njit(cache=True, nogil=True)
-def classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_half, kinds, link_frame, vstart, verts, dstart, dirs, support, nfaces, sphere_link, fstart, facets,
+def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_half, kinds, link_frame, vstart, verts, dstart, dirs, support, nfaces, sphere_link, fstart, facets,
              self_a, self_b, self_r2, pair_plane, table_frames, tables, above_base, forearm_top, wrist_z,
              wrist_table, wrist_tables, top_margin, gap, depth, ground_tolerance):
     """FREE, COLLIDING or UNDECIDED for q (6,), by certificates that PyBullet's answer agrees with.
@@ -359,11 +359,65 @@ def classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_
     return UNDECIDED if undecided else FREE
 
 
+# The robot's arrays, packed: a numba call unboxes each argument (about 75 ns each, 2.6 us for
+# the 36 of _classify, a third of a free configuration's cost), so the arrays that are fixed
+# for a robot travel in two buffers, one of floats and one of integers whose head holds each
+# array's (offset, rows, columns). Unpacked, they are views of the same values: same verdicts.
+FLOATS = ("k", "centre", "obs_r2", "verts", "dirs", "support", "facets", "self_r2", "tables", "forearm_top",
+          "wrist_z", "wrist_tables", "scalars")
+INTS = ("frame", "obs", "obs_link", "obs_ground", "link_frame", "vstart", "dstart", "nfaces", "sphere_link", "fstart",
+        "self_a", "self_b", "pair_plane", "table_frames", "wrist_table")
+SCALARS = ("above_base", "top_margin", "gap", "depth", "ground_tolerance")
+
+
+def pack(**arrays) -> tuple[np.ndarray, np.ndarray]:
+    """(floats, ints): the arrays named in :data:`FLOATS` and :data:`INTS` and the numbers
+    named in :data:`SCALARS`, packed for :func:`classify` (1-D arrays count one column)."""
+    arrays = dict(arrays, scalars=np.array([float(arrays.pop(n)) for n in SCALARS]))
+    head = 3 * (len(FLOATS) + len(INTS))
+    floats, ints, index = [], [], []
+    for names, parts, dtype, start in ((FLOATS, floats, np.float64, 0), (INTS, ints, np.int64, head)):
+        offset = start
+        for name in names:
+            a = np.asarray(arrays[name]).astype(dtype)
+            a = a if a.ndim == 2 else a.reshape(-1, 1)
+            index += [offset, a.shape[0], a.shape[1]]
+            parts.append(a.ravel())
+            offset += a.size
+    return np.concatenate(floats), np.concatenate([np.array(index, dtype=np.int64), *ints])
+
+
 @njit(cache=True, nogil=True)
-def classify_run(qs, start, stop, limits, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_half, kinds,
-                 link_frame, vstart, verts, dstart, dirs, support, nfaces, sphere_link, fstart, facets, self_a, self_b,
-                 self_r2, pair_plane, table_frames, tables, above_base, forearm_top, wrist_z, wrist_table,
-                 wrist_tables, top_margin, gap, depth, ground_tolerance):
+def _rows(buf, ints, i):
+    """Packed array i (its row i of the index) of buf, 1-D."""
+    o, n = ints[3 * i], ints[3 * i + 1]
+    return buf[o:o + n]
+
+
+@njit(cache=True, nogil=True)
+def _table(buf, ints, i):
+    """Packed array i of buf, 2-D."""
+    o, n, c = ints[3 * i], ints[3 * i + 1], ints[3 * i + 2]
+    return buf[o:o + n * c].reshape((n, c))
+
+
+@njit(cache=True, nogil=True)
+def classify(q, floats, ints, obs_h, obs_half, kinds):
+    """:func:`_classify` for q (6,), the robot packed by :func:`pack` and the obstacles."""
+    j = len(FLOATS)  # the integer arrays' index rows follow the float arrays'
+    s = _rows(floats, ints, 12)
+    return _classify(q, _rows(floats, ints, 0), _table(floats, ints, 1), _rows(ints, ints, j), _rows(ints, ints, j + 1),
+                     _rows(ints, ints, j + 2), _rows(ints, ints, j + 3), _rows(floats, ints, 2), obs_h, obs_half, kinds,
+                     _rows(ints, ints, j + 4), _rows(ints, ints, j + 5), _table(floats, ints, 3), _rows(ints, ints, j + 6),
+                     _table(floats, ints, 4), _rows(floats, ints, 5), _rows(ints, ints, j + 7), _rows(ints, ints, j + 8),
+                     _rows(ints, ints, j + 9), _table(floats, ints, 6), _rows(ints, ints, j + 10), _rows(ints, ints, j + 11),
+                     _rows(floats, ints, 7), _rows(ints, ints, j + 12), _rows(ints, ints, j + 13), _table(floats, ints, 8),
+                     s[0], _rows(floats, ints, 9), _rows(floats, ints, 10), _rows(ints, ints, j + 14),
+                     _table(floats, ints, 11), s[1], s[2], s[3], s[4])
+
+
+@njit(cache=True, nogil=True)
+def classify_run(qs, start, stop, limits, floats, ints, obs_h, obs_half, kinds):
     """:func:`classify` for the rows qs[start:stop] in order, up to the first one not FREE.
 
     Returns (index, verdict): the first row not certified free and its verdict (a row
@@ -375,10 +429,7 @@ def classify_run(qs, start, stop, limits, k, centre, frame, obs, obs_link, obs_g
         for j in range(6):
             if q[j] < -limits[j] or q[j] > limits[j]:
                 return i, COLLIDING
-        v = classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_half, kinds, link_frame,
-                     vstart, verts, dstart, dirs, support, nfaces, sphere_link, fstart, facets, self_a, self_b, self_r2,
-                     pair_plane, table_frames, tables, above_base, forearm_top, wrist_z, wrist_table, wrist_tables,
-                     top_margin, gap, depth, ground_tolerance)
+        v = classify(q, floats, ints, obs_h, obs_half, kinds)
         if v != FREE:
             return i, v
     return stop, FREE
