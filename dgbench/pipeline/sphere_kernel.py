@@ -193,7 +193,7 @@ def _box_beyond_support(F, r0, M, b, hx, hy, hz, d0, d1, dirs, support, gap, B):
 @njit(cache=True, nogil=True)
 def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_half, kinds, link_frame, vstart, verts, dstart, dirs, support, nfaces, sphere_link, fstart, facets,
              self_a, self_b, self_r2, pair_plane, table_frames, tables, above_base, forearm_top, wrist_z,
-             wrist_table, wrist_tables, top_margin, gap, depth, ground_tolerance):
+             wrist_table, wrist_tables, top_margin, gap, depth, ground_tolerance, bound_centre, bound_r2):
     """FREE, COLLIDING or UNDECIDED for q (6,), by certificates that PyBullet's answer agrees with.
 
     Spheres (centre (S, 3) in their carrier frames, frame (S,)); obs (So,): the spheres tested
@@ -224,6 +224,9 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
     gets robot.py's test (its lowest vertex) within ``ground_tolerance``. Anything left (a
     pair neither test decides, a self pair its sphere and plane do not separate, a table frame
     low over the base) is UNDECIDED; a certified collision anywhere decides COLLIDING.
+
+    bound_centre (8, 3), bound_r2 (8,): a ball around each carrier frame's obstacle spheres
+    (:func:`_frame_bounds`), which only skips the spheres' own tests where they would fail.
     """
     F = np.empty((25, 4))
     frame_stack(q, k, F)
@@ -269,11 +272,30 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
             M[b, i, 2] = obs_h[row, 2]
             M[b, i, 3] = obs_h[row, 3]
     near = np.zeros((n_links, nb), dtype=np.bool_)
+    nf = bound_r2.shape[0]
+    BW = np.empty((nf, 3))  # the frames' balls' centres in S
+    for f in range(nf):
+        r = 3 * f
+        cx, cy, cz = bound_centre[f, 0], bound_centre[f, 1], bound_centre[f, 2]
+        for i in range(3):
+            BW[f, i] = F[r + i, 0] * cx + F[r + i, 1] * cy + F[r + i, 2] * cz + F[r + i, 3]
+    far = np.empty(nf, dtype=np.bool_)
     for b in range(nb):
+        # A frame's ball farther than its radius (plus 1 um, bound_r2) from the box: each of
+        # its spheres is farther than its own radius plus 1 um (the distance to a box changes
+        # no faster than the point moves), far beyond rounding, so its test below fails.
+        for f in range(nf):
+            d2 = 0.0
+            for i in range(3):
+                local = M[b, i, 0] * BW[f, 0] + M[b, i, 1] * BW[f, 1] + M[b, i, 2] * BW[f, 2] + M[b, i, 3]
+                e = abs(local) - obs_half[3 * b + i]
+                if e > 0.0:
+                    d2 += e * e
+            far[f] = d2 > bound_r2[f]
         for j in range(obs.shape[0]):
             sp = obs[j]
             l = obs_link[j]
-            if near[l, b] or (b == nb - 1 and not obs_ground[j]):
+            if near[l, b] or (b == nb - 1 and not obs_ground[j]) or far[frame[sp]]:
                 continue
             d2 = 0.0
             for i in range(3):
@@ -364,7 +386,7 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
 # for a robot travel in two buffers, one of floats and one of integers whose head holds each
 # array's (offset, rows, columns). Unpacked, they are views of the same values: same verdicts.
 FLOATS = ("k", "centre", "obs_r2", "verts", "dirs", "support", "facets", "self_r2", "tables", "forearm_top",
-          "wrist_z", "wrist_tables", "scalars")
+          "wrist_z", "wrist_tables", "scalars", "bound_centre", "bound_r2")
 INTS = ("frame", "obs", "obs_link", "obs_ground", "link_frame", "vstart", "dstart", "nfaces", "sphere_link", "fstart",
         "self_a", "self_b", "pair_plane", "table_frames", "wrist_table")
 SCALARS = ("above_base", "top_margin", "gap", "depth", "ground_tolerance")
@@ -374,6 +396,7 @@ def pack(**arrays) -> tuple[np.ndarray, np.ndarray]:
     """(floats, ints): the arrays named in :data:`FLOATS` and :data:`INTS` and the numbers
     named in :data:`SCALARS`, packed for :func:`classify` (1-D arrays count one column)."""
     arrays = dict(arrays, scalars=np.array([float(arrays.pop(n)) for n in SCALARS]))
+    arrays["bound_centre"], arrays["bound_r2"] = _frame_bounds(arrays["centre"], arrays["frame"], arrays["obs"], arrays["obs_r2"])
     head = 3 * (len(FLOATS) + len(INTS))
     floats, ints, index = [], [], []
     for names, parts, dtype, start in ((FLOATS, floats, np.float64, 0), (INTS, ints, np.int64, head)):
@@ -385,6 +408,22 @@ def pack(**arrays) -> tuple[np.ndarray, np.ndarray]:
             parts.append(a.ravel())
             offset += a.size
     return np.concatenate(floats), np.concatenate([np.array(index, dtype=np.int64), *ints])
+
+
+def _frame_bounds(centre, frame, obs, obs_r2, frames: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """For each carrier frame, a ball (centre in the frame, squared radius) holding its
+    obstacle spheres, radius 1 um larger; squared radius -1 for a frame with none (its ball
+    is never near)."""
+    obs = np.asarray(obs)
+    carrier, radius = np.asarray(frame)[obs], np.sqrt(np.asarray(obs_r2))
+    c, r2 = np.zeros((frames, 3)), np.full(frames, -1.0)
+    for f in range(frames):
+        mine = carrier == f
+        if mine.any():
+            p = np.asarray(centre)[obs[mine]]
+            c[f] = 0.5 * (p.min(axis=0) + p.max(axis=0))
+            r2[f] = (float((np.linalg.norm(p - c[f], axis=1) + radius[mine]).max()) + 1e-6) ** 2
+    return c, r2
 
 
 @njit(cache=True, nogil=True)
@@ -413,7 +452,7 @@ def classify(q, floats, ints, obs_h, obs_half, kinds):
                      _rows(ints, ints, j + 9), _table(floats, ints, 6), _rows(ints, ints, j + 10), _rows(ints, ints, j + 11),
                      _rows(floats, ints, 7), _rows(ints, ints, j + 12), _rows(ints, ints, j + 13), _table(floats, ints, 8),
                      s[0], _rows(floats, ints, 9), _rows(floats, ints, 10), _rows(ints, ints, j + 14),
-                     _table(floats, ints, 11), s[1], s[2], s[3], s[4])
+                     _table(floats, ints, 11), s[1], s[2], s[3], s[4], _table(floats, ints, 13), _rows(floats, ints, 14))
 
 
 @njit(cache=True, nogil=True)
