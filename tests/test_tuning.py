@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import math
+from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
@@ -188,3 +189,9 @@ def test_bo_runs_resumes_by_replay_and_extends(quick_suite, tmp_path):
     assert tf.read(path).protocol == tf.Protocol(trials=1, iterations=3, seed=3, initial_design=1)
     with pytest.raises(HistoryError, match=r"seed = 3.*--seed 3"):
         run_bo(dataclasses.replace(spec, seed=4), tmp_path, workers=1)
+
+
+def test_recorded_paths_are_relative_to_the_working_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert tf.shown_path(tmp_path / "results" / "grid.parquet") == str(Path("results") / "grid.parquet")
+    assert tf.shown_path("/elsewhere/grid.parquet") == "/elsewhere/grid.parquet"

@@ -293,15 +293,17 @@ def _score_of(row: dict) -> PairScore:
 
 def command(spec: BOSpec, out_dir: str | os.PathLike) -> str:
     """The command that reproduces (or resumes) this optimisation."""
+    from .tuned import shown_path
+
     scen = f" --scenarios {spec.scenarios_dir}" if spec.scenarios_dir else ""
     return (f"dgbench tune bo --setup {spec.setup} --iterations {spec.iterations} --trials {spec.trials} "
-            f"--seed {spec.seed} --initial {spec.initial_design} --out {out_dir}{scen}")
+            f"--seed {spec.seed} --initial {spec.initial_design} --out {shown_path(out_dir)}{scen}")
 
 
 def to_tuned(spec: BOSpec, result: BOResult, out_dir: str | os.PathLike):
     """The tuned-file record of a finished optimisation (`dgbench.tuning.tuned`)."""
     from .. import __version__
-    from .tuned import Objective, Protocol, Tuned
+    from .tuned import Objective, Protocol, Tuned, shown_path
 
     b = result.best
     return Tuned(
@@ -310,5 +312,5 @@ def to_tuned(spec: BOSpec, result: BOResult, out_dir: str | os.PathLike):
         protocol=Protocol(trials=spec.trials, iterations=spec.iterations, seed=spec.seed,
                           initial_design=spec.initial_design),
         benchmark_version=b.benchmark_version, dgbench_version=__version__, clock=spec.clock,
-        command=command(spec, out_dir), summary=str(result.history_path),
+        command=command(spec, out_dir), summary=shown_path(result.history_path),
     )

@@ -291,19 +291,21 @@ def draw_heatmaps(table: pa.Table, spec: GridSpec, out_dir: Path) -> list[Path]:
 
 def command(spec: GridSpec, out_dir: str | os.PathLike) -> str:
     """The command that reproduces (or resumes) this grid."""
+    from .tuned import shown_path
+
     scen = f" --scenarios {spec.scenarios_dir}" if spec.scenarios_dir else ""
-    return f"dgbench tune grid --setup {spec.setup} --values {spec.values} --trials {spec.trials} --out {out_dir}{scen}"
+    return f"dgbench tune grid --setup {spec.setup} --values {spec.values} --trials {spec.trials} --out {shown_path(out_dir)}{scen}"
 
 
 def to_tuned(spec: GridSpec, result: GridResult, out_dir: str | os.PathLike):
     """The tuned-file record of a finished grid (`dgbench.tuning.tuned`)."""
     from .. import __version__
-    from .tuned import Objective, Protocol, Tuned
+    from .tuned import Objective, Protocol, Tuned, shown_path
 
     b = result.best
     return Tuned(
         method="grid_search", setup=spec.setup, look_ahead=b.look_ahead, time_budget=b.time_budget,
         objective=Objective(b.success_rate, b.ci_low, b.ci_high, b.n_trials, b.grasp_time_mean, b.grasp_time_std),
         protocol=Protocol(trials=spec.trials, values=spec.values), benchmark_version=b.benchmark_version,
-        dgbench_version=__version__, clock=spec.clock, command=command(spec, out_dir), summary=str(result.summary_path),
+        dgbench_version=__version__, clock=spec.clock, command=command(spec, out_dir), summary=shown_path(result.summary_path),
     )

@@ -159,6 +159,16 @@ def _method(method: str, where: object) -> str:
     return method
 
 
+def shown_path(path: str | os.PathLike) -> str:
+    """`path` as a tuned file records it: relative to the working directory when inside it
+    (a file shipped in the repository must not name one machine's folders), else as given."""
+    p = Path(path)
+    try:
+        return str(p.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(p)
+
+
 def write(tuned: Tuned, path: str | os.PathLike) -> Path:
     """Writes the file atomically (a temporary sibling renamed into place)."""
     path = Path(path)
