@@ -334,6 +334,25 @@ def train_mc(variant, episodes, workers, seed, out, fixed_look_ahead, fixed_time
     console.print(f"{result.episodes:,} episodes, {result.steps:,} steps{resumed}; {rate}. "
                   f"Checkpoint, log and curve in {result.folder}")
 
+@train.command("export-mc")
+@click.option("--checkpoint", required=True, type=click.Path(path_type=Path, exists=True, dir_okay=False),
+              help="A checkpoint.zip or snapshot of `dgbench train mc`.")
+@click.option("--out", "out", type=click.Path(path_type=Path), default=None,
+              help="Default: the package's dgbench/data/mc/<variant>.zip, which the mc agents load.")
+def train_export_mc(checkpoint, out) -> None:
+    """Ships a trained meta-controller: a slim copy (weights and record, no optimizer state)."""
+    from .learning.mc_train import TrainingError, export_actor, read_meta
+
+    try:
+        meta = read_meta(checkpoint)
+    except (TrainingError, OSError, ValueError) as e:
+        _fail(str(e))
+    out = out or Path(__file__).parent / "data" / "mc" / f"{meta['variant']}.zip"
+    path = export_actor(checkpoint, out, {"exported_from": str(checkpoint)})
+    console.print(f"wrote [bold]{path}[/] ({path.stat().st_size / 1e3:.0f} kB): mc_{meta['variant']} after "
+                  f"{meta['episodes']:,} episodes, {meta['steps']:,} steps")
+
+
 @main.group("eval")
 def eval_group() -> None:
     """Evaluates the learned components against their baselines."""

@@ -182,6 +182,19 @@ def test_agent_from_the_tiny_run(tiny_run):
         MCLAgent(checkpoint=str(out / "checkpoint.zip"))
 
 
+def test_exported_checkpoint_is_slim_and_acts_the_same(tiny_run, tmp_path):
+    from agents.mc import MCTLAgent
+    from dgbench.learning.mc_train import export_actor, snapshot_due
+
+    out, _, _ = tiny_run
+    slim = export_actor(out / "checkpoint.zip", tmp_path / "tl.zip", {"exported_from": "here"})
+    assert slim.stat().st_size < (out / "checkpoint.zip").stat().st_size / 2
+    assert read_meta(slim)["exported_from"] == "here" and read_meta(slim)["episodes"] == read_meta(out / "checkpoint.zip")["episodes"]
+    obs = Observation.from_history([IterationState.zeros()])
+    assert MCTLAgent(checkpoint=str(slim)).act(obs) == MCTLAgent(checkpoint=str(out / "checkpoint.zip")).act(obs)
+    assert snapshot_due(999, 1000) and snapshot_due(990, 2003) and not snapshot_due(1000, 1999) and not snapshot_due(5, 5)
+
+
 def test_agent_without_checkpoint_says_how_to_make_one():
     from agents.mc import MCTLAgent
 

@@ -14,6 +14,10 @@ std, running success rate over the past 1,000 episodes) and ``training_curve.png
 up (over all seed folders). Both files are written to a temporary name and renamed, at the
 end of every rollout and of the run, so killing the run loses at most the current rollout,
 and the log is cut back to the checkpoint's episode count on resume (the two always agree).
+Every 1,000 episodes a slim snapshot (`export_actor`: the policy and the record, no optimizer
+state) goes to ``snapshots/episode_NNNNNNN.zip``, so that a checkpoint can be chosen after
+training; `dgbench train export-mc` copies one, slim, to the package's ``data/mc/<variant>.zip``,
+which the mc agents load by default.
 
 Workers: with ``workers=1`` the environment lives in this process (`DummyVecEnv`: each
 episode already runs in a forked child); with more, SB3's `SubprocVecEnv` starts them with
@@ -167,6 +171,31 @@ def _atomic_save(model, path: Path, meta: dict) -> None:
     os.replace(tmp, path)
 
 
+SHIPPED_MEMBERS = ("policy.pth", META_NAME)  # what an agent reads: the weights and the record
+SNAPSHOT_EVERY = 1000  # episodes between the slim snapshots a run keeps (for choosing a checkpoint later)
+
+
+def export_actor(checkpoint: str | os.PathLike, out: str | os.PathLike, note: dict | None = None) -> Path:
+    """A slim copy of a checkpoint for shipping (the policy's weights and the dgbench record,
+    without the optimizer's state: a third of the size); ``note`` is added to the record
+    (e.g. where it came from). The mc agents read it like the full checkpoint."""
+    src, out = Path(checkpoint), Path(out)
+    meta = read_meta(src)
+    meta.update(note or {})
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    with zipfile.ZipFile(src) as z, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as w:
+        w.writestr("policy.pth", z.read("policy.pth"))
+        w.writestr(META_NAME, json.dumps(meta, indent=1))
+    os.replace(tmp, out)
+    return out
+
+
+def snapshot_due(before: int, now: int, every: int = SNAPSHOT_EVERY) -> bool:
+    """Whether the episode count crossed a multiple of `every` between two saves."""
+    return now // every > before // every
+
+
 def _running(success: np.ndarray) -> np.ndarray:
     c = np.concatenate([[0.0], np.cumsum(success, dtype=np.float64)])
     i = np.arange(1, len(success) + 1)
@@ -247,6 +276,7 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
         schedule = StdSchedule(done0, every)
         t_start = time.time() - (rows[-1]["wall_time"] if rows else 0.0)  # wall time counts across resumes
         counts = np.zeros(config.workers, np.int64)
+        saved = [len(rows)]  # episodes at the last save
 
         def save():
             m = {"format": "dgbench.mc/1", "variant": config.variant, "fixed": fixed, "episodes": len(rows),
@@ -254,6 +284,9 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
                  "controls": [["look_ahead", "time_budget"][i] for i in CONTROLS[config.variant]]}
             _write_log(rows, log_path)  # the log first: a checkpoint never counts episodes the log lacks
             _atomic_save(model, ckpt, m)
+            if snapshot_due(saved[0], len(rows)):
+                export_actor(ckpt, folder / "snapshots" / f"episode_{len(rows):07d}.zip")
+            saved[0] = len(rows)
 
         class Recorder(BaseCallback):
             def _on_step(self) -> bool:
