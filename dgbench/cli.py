@@ -219,7 +219,9 @@ def run(agent_spec, setup, trials, workers, clock, params, out_dir, scenarios) -
 @click.option("--against", default=None, help="Paired comparison of every other agent with this one (McNemar).")
 @click.option("--exclude-mismatched", is_flag=True, help="Drop runs of a minority benchmark version instead of refusing.")
 @click.option("--leaderboard", type=click.Path(path_type=Path), default=Path("LEADERBOARD.md"), show_default=True)
-def score(results_dir, against, exclude_mismatched, leaderboard) -> None:
+@click.option("--plot/--no-plot", default=True, show_default=True,
+              help="Also draw leaderboard.png beside the leaderboard (linked from it).")
+def score(results_dir, against, exclude_mismatched, leaderboard, plot) -> None:
     """Success rates (95% Wilson interval) and grasping times per setup and agent; LEADERBOARD.md."""
     from .results import ResultsError
     from .score import load_paper_table, paired, render_paired, render_scores, score as score_runs, write_leaderboard
@@ -231,8 +233,14 @@ def score(results_dir, against, exclude_mismatched, leaderboard) -> None:
     render_scores(console, s)
     from .tuning.tuned import leaderboard_lines
 
-    write_leaderboard(leaderboard, s, load_paper_table(), notes=leaderboard_lines())
-    console.print(f"wrote {results_dir / 'scores.parquet'} and {leaderboard}")
+    figure = None
+    if plot and s.num_rows:
+        from .score_plot import draw_leaderboard
+
+        figure = draw_leaderboard(s, leaderboard.parent / "leaderboard.png", load_paper_table())
+    write_leaderboard(leaderboard, s, load_paper_table(), notes=leaderboard_lines(),
+                      figure=figure.name if figure else None)
+    console.print(f"wrote {results_dir / 'scores.parquet'}, {leaderboard}" + (f" and {figure}" if figure else ""))
     if against:
         try:
             render_paired(console, paired(results_dir, against, exclude_mismatched=exclude_mismatched))

@@ -248,3 +248,19 @@ def test_render_tables(tmp_path):
     render_paired(console, paired(tmp_path, "random"))
     out = console.export_text()
     assert "mc_tl" in out and "10/20 incomplete" in out and "paired comparison against random" in out
+
+
+def test_score_draws_the_leaderboard_figure_and_links_it(tmp_path):
+    from click.testing import CliRunner
+
+    from dgbench.cli import main
+
+    results = tmp_path / "results"
+    write_run(results, "random", ["success", "collision", "success"])
+    board = tmp_path / "LEADERBOARD.md"
+    out = CliRunner().invoke(main, ["score", "--results", str(results), "--leaderboard", str(board)])
+    assert out.exit_code == 0, out.output
+    assert (tmp_path / "leaderboard.png").read_bytes()[:4] == b"\x89PNG"
+    assert "](leaderboard.png)" in board.read_text()
+    out = CliRunner().invoke(main, ["score", "--results", str(results), "--leaderboard", str(board), "--no-plot"])
+    assert out.exit_code == 0 and "leaderboard.png" not in board.read_text()
