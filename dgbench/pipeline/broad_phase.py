@@ -75,6 +75,16 @@ CERTAIN_DEPTH = 0.001
 # m: separations the compiled certificates require. PyBullet reports a pair when its margin-grown
 # shapes touch: 1 mm of link margin against an obstacle (whose margin lies inside it), 2 mm
 # between two links; 0.5 mm more covers the float32 poses (1e-6 m) 500 times over.
+# Measured for the kernel's GJK bound (exact hull distances on the kernel's own geometry: numpy
+# forward kinematics, the links' PyBullet hull points) against getClosestPoints: 20,000 random
+# placements each of a box, a cylinder and a trapezoid prism (create_obstacle, random sizes
+# and orientations, every moving link, gripper openings 0 to 0.6) at exact gaps of 0 to 6 mm,
+# 5,400 of them between 1 and 1.5 mm, and 11,200 self pairs and 2,100 box pairs of episode
+# configurations near contact (2,100 self pairs between 2 and 2.5 mm): no contact was
+# reported at an exact distance above 1 mm (obstacles; largest with a contact 0.9996 mm) or
+# 2 mm (self pairs; largest 1.9988 mm), and PyBullet's distance was never below the exact one
+# less those margins by more than 3.2 um (trapezoid prisms; boxes, cylinders and self pairs
+# 0.05 um). The 0.5 mm bands are 150 times the worst departure.
 CERTAIN_GAP = 0.0015
 CERTAIN_SELF_GAP = 0.0025
 _KINDS = {"box": 0, "cylinder": 1, "trapezoid": 2}

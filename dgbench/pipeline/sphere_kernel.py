@@ -8,6 +8,12 @@ it is one compiled loop nest with early exits, about a microsecond. It is the sa
 on the same arrays, and a conservative certificate either way: a configuration it does not
 certify goes to the broad phase's full test and PyBullet, as before, so the planning scene's
 answers do not change.
+
+Where the quick tests leave a (link, obstacle) pair or a self pair, :func:`_gjk` bounds the
+exact distance between the link's hull and the obstacle's box (or the other hull) from below
+by GJK's best separating axis, and certifies the pair free beyond the margins PyBullet adds
+(measured: broad_phase.CERTAIN_GAP). It decides about half the configurations the quick tests
+left, for a few microseconds each instead of PyBullet's 150 to 200.
 """
 
 from __future__ import annotations
@@ -191,6 +197,152 @@ def _box_beyond_support(F, r0, M, b, hx, hy, hz, d0, d1, dirs, support, gap, B):
 
 
 @njit(cache=True, nogil=True)
+def _affine_min(W, mask, out):
+    """The point of the affine hull of the simplex points W[i] (i in mask, a bit set) nearest
+    the origin, into out (3,), when its barycentric weights are all positive; else False."""
+    idx = np.empty(4, dtype=np.int64)
+    s = 0
+    for i in range(4):
+        if mask & (1 << i):
+            idx[s] = i
+            s += 1
+    y0 = idx[0]
+    if s == 1:
+        for j in range(3):
+            out[j] = W[y0, j]
+        return True
+    # weights of the points after the first: mu solves (E^T E) mu = -E^T y0, E = (y_i - y0)
+    E = np.empty((3, 3))
+    for c in range(s - 1):
+        for j in range(3):
+            E[c, j] = W[idx[c + 1], j] - W[y0, j]
+    G = np.zeros((3, 3))
+    r = np.zeros(3)
+    for a in range(s - 1):
+        r[a] = -(E[a, 0] * W[y0, 0] + E[a, 1] * W[y0, 1] + E[a, 2] * W[y0, 2])
+        for b in range(s - 1):
+            G[a, b] = E[a, 0] * E[b, 0] + E[a, 1] * E[b, 1] + E[a, 2] * E[b, 2]
+    mu = np.zeros(3)
+    if s == 2:
+        if not G[0, 0] > 1e-30:
+            return False
+        mu[0] = r[0] / G[0, 0]
+    elif s == 3:
+        det = G[0, 0] * G[1, 1] - G[0, 1] * G[1, 0]
+        if not det > 1e-12 * G[0, 0] * G[1, 1] or det <= 0.0:
+            return False
+        mu[0] = (r[0] * G[1, 1] - G[0, 1] * r[1]) / det
+        mu[1] = (G[0, 0] * r[1] - r[0] * G[1, 0]) / det
+    else:
+        det = (G[0, 0] * (G[1, 1] * G[2, 2] - G[1, 2] * G[2, 1]) - G[0, 1] * (G[1, 0] * G[2, 2] - G[1, 2] * G[2, 0])
+               + G[0, 2] * (G[1, 0] * G[2, 1] - G[1, 1] * G[2, 0]))
+        if not det > 1e-12 * G[0, 0] * G[1, 1] * G[2, 2] or det <= 0.0:
+            return False
+        mu[0] = (r[0] * (G[1, 1] * G[2, 2] - G[1, 2] * G[2, 1]) - G[0, 1] * (r[1] * G[2, 2] - G[1, 2] * r[2])
+                 + G[0, 2] * (r[1] * G[2, 1] - G[1, 1] * r[2])) / det
+        mu[1] = (G[0, 0] * (r[1] * G[2, 2] - G[1, 2] * r[2]) - r[0] * (G[1, 0] * G[2, 2] - G[1, 2] * G[2, 0])
+                 + G[0, 2] * (G[1, 0] * r[2] - r[1] * G[2, 0])) / det
+        mu[2] = (G[0, 0] * (G[1, 1] * r[2] - r[1] * G[2, 1]) - G[0, 1] * (G[1, 0] * r[2] - r[1] * G[2, 0])
+                 + r[0] * (G[1, 0] * G[2, 1] - G[1, 1] * G[2, 0])) / det
+    lam0 = 1.0
+    for c in range(s - 1):
+        if not mu[c] > 0.0:
+            return False
+        lam0 -= mu[c]
+    if not lam0 > 0.0:
+        return False
+    for j in range(3):
+        out[j] = W[y0, j]
+        for c in range(s - 1):
+            out[j] += mu[c] * E[c, j]
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _gjk(A, Bp, mode, hx, hy, hz, certify, give_up, tolerance, W):
+    """(lower, upper): bounds on the distance between the hull of the points A (n, 3) and a
+    convex set B in the same frame: mode 0 the box |x| <= hx, |y| <= hy, |z| <= hz; mode 1
+    the cylinder x^2 + y^2 <= hx^2, |z| <= hz; mode 2 the hull of the points Bp (m, 3).
+
+    GJK on the Minkowski difference A - B picks the directions; ``lower`` is the best of
+    their separating-axis bounds, min over A of u.a - max over B of u.b for a unit u, each
+    exact (the supports are computed on the points and the box or cylinder themselves), so
+    it is a lower bound whether GJK converged or not. ``upper`` is the length of a point of
+    A - B (GJK's current one): the distance is at most that. Stops when lower > certify,
+    upper <= give_up, or upper - lower <= tolerance. W (4, 3): scratch (the simplex).
+    """
+    n = A.shape[0]
+    # a first point of A - B: A's first point minus the box's (the cylinder's) centre or B's first point
+    vx, vy, vz = A[0, 0], A[0, 1], A[0, 2]
+    if mode == 2:
+        vx, vy, vz = vx - Bp[0, 0], vy - Bp[0, 1], vz - Bp[0, 2]
+    lower = -1e300
+    upper = 1e300
+    k = 0
+    best = np.empty(3)
+    trial = np.empty(3)
+    kept = np.empty((4, 3))
+    for _ in range(64):
+        vv = vx * vx + vy * vy + vz * vz
+        upper = math.sqrt(vv)
+        if upper <= give_up or upper == 0.0:
+            return lower, upper
+        # w = support of A - B along -v: A's point lowest along v, B's highest
+        ia, amin = 0, 1e300
+        for i in range(n):
+            h = A[i, 0] * vx + A[i, 1] * vy + A[i, 2] * vz
+            if h < amin:
+                ia, amin = i, h
+        if mode == 0:
+            bx = hx if vx > 0.0 else -hx
+            by = hy if vy > 0.0 else -hy
+            bz = hz if vz > 0.0 else -hz
+            bmax = hx * abs(vx) + hy * abs(vy) + hz * abs(vz)
+        elif mode == 1:
+            rho = math.sqrt(vx * vx + vy * vy)
+            bx = hx * vx / rho if rho > 0.0 else 0.0
+            by = hx * vy / rho if rho > 0.0 else 0.0
+            bz = hz if vz > 0.0 else -hz
+            bmax = hx * rho + hz * abs(vz)
+        else:
+            ib, bmax = 0, -1e300
+            for i in range(Bp.shape[0]):
+                h = Bp[i, 0] * vx + Bp[i, 1] * vy + Bp[i, 2] * vz
+                if h > bmax:
+                    ib, bmax = i, h
+            bx, by, bz = Bp[ib, 0], Bp[ib, 1], Bp[ib, 2]
+        low = (amin - bmax) / upper
+        if low > lower:
+            lower = low
+        if lower > certify or upper - lower <= tolerance:
+            return lower, upper
+        W[k, 0], W[k, 1], W[k, 2] = A[ia, 0] - bx, A[ia, 1] - by, A[ia, 2] - bz
+        k += 1
+        # the simplex's point nearest the origin, over all its faces; keep that face
+        bestn, bestmask = 1e300, 0
+        for mask in range(1, 1 << k):
+            if _affine_min(W, mask, trial):
+                d = trial[0] * trial[0] + trial[1] * trial[1] + trial[2] * trial[2]
+                if d < bestn:
+                    bestn, bestmask = d, mask
+                    best[0], best[1], best[2] = trial[0], trial[1], trial[2]
+        if bestn >= vv and k > 1:  # no progress (v was a point of this simplex): converged as far as rounding allows
+            return lower, upper
+        j = 0
+        for i in range(k):
+            if bestmask & (1 << i):
+                kept[j, 0], kept[j, 1], kept[j, 2] = W[i, 0], W[i, 1], W[i, 2]
+                j += 1
+        for i in range(j):
+            W[i, 0], W[i, 1], W[i, 2] = kept[i, 0], kept[i, 1], kept[i, 2]
+        k = j
+        vx, vy, vz = best[0], best[1], best[2]
+        if k == 4:  # the origin inside the tetrahedron: the sets overlap
+            return lower, 0.0
+    return lower, upper
+
+
+@njit(cache=True, nogil=True)
 def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_half, kinds, link_frame, vstart, verts, dstart, dirs, support, nfaces, sphere_link, fstart, facets,
              self_a, self_b, self_r2, pair_plane, table_frames, tables, above_base, forearm_top, wrist_z,
              wrist_table, wrist_tables, top_margin, gap, depth, ground_tolerance, bound_centre, bound_r2):
@@ -215,10 +367,12 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
     Certificates, for a (link, obstacle) pair whose spheres come within reach of the box:
     free when all its vertices lie more than ``gap`` beyond one face plane of the box (the
     hull does too), or the box lies more than ``gap`` beyond one of the link's support
-    planes (separating axes: the box's faces, and the link's directions). A self pair is
-    free when its spheres or its plane separate it, or one link's directions separate the two
-    hulls by more than ``top_margin``; colliding when a point of one hull lies deeper than
-    ``depth`` inside the other. colliding when one vertex lies deeper than ``depth`` inside the obstacle
+    planes (separating axes: the box's faces, and the link's directions), or, when neither
+    does and no collision is certified, GJK's separating axis (:func:`_gjk`) puts the hull
+    more than ``gap`` from the box. A self pair is free when its spheres or its plane
+    separate it, or one link's directions or GJK's axis separate the two hulls by more than
+    ``top_margin``; colliding when a point of one hull lies deeper than ``depth`` inside the
+    other (tested before GJK's axis). colliding when one vertex lies deeper than ``depth`` inside the obstacle
     itself (box or cylinder), or a corner of a box deeper than ``depth`` inside the link's
     hull (the link's points are its vertices and the centres of its largest faces). A link near the ground
     gets robot.py's test (its lowest vertex) within ``ground_tolerance``. Anything left (a
@@ -238,6 +392,7 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
     for l in range(link_frame.shape[0]):
         most = max(most, vstart[l + 1] - vstart[l])
     P = np.empty((most, 3))
+    S = np.empty((4, 3))  # GJK's simplex
     H = k[0]
     a2 = H + q[1]
     a3 = a2 + q[2]
@@ -345,12 +500,17 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
                 lo0, hi0 = min(lo0, x), max(hi0, x)
                 lo1, hi1 = min(lo1, y), max(hi1, y)
                 lo2, hi2 = min(lo2, z), max(hi2, z)
+                P[v - vstart[l], 0], P[v - vstart[l], 1], P[v - vstart[l], 2] = x, y, z
             separated = (lo0 > hx + gap or hi0 < -hx - gap or lo1 > hy + gap or hi1 < -hy - gap
                          or lo2 > hz + gap or hi2 < -hz - gap)
             if not separated:
                 if kind == 0 and _corner_inside(F, r0, M, b, hx, hy, hz, fstart[l], fstart[l + 1], facets, depth):
                     return COLLIDING
-                undecided = True
+                # The exact distance's lower bound (GJK's best separating axis) to the box (a
+                # cylinder's and a prism's bounding box: farther from the link than the shape)
+                # certifies the pair free beyond gap (see broad_phase.CERTAIN_GAP).
+                if _gjk(P[:vstart[l + 1] - vstart[l]], P, 0, hx, hy, hz, gap, gap, 0.0, S)[0] <= gap:
+                    undecided = True
     hulls = np.zeros((n_links, n_links), dtype=np.int8)  # self pairs of links: 1 apart, 2 not shown
     top = forearm_top[_cell(H + q[3], m)] + top_margin if forearm_top.shape[0] else 0.0
     c6 = _cell(q[5], m)
@@ -375,6 +535,11 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
                         _points_inside(F, fa, fb, vstart[lb], vstart[lb + 1], verts, fstart[la], fstart[la + 1], facets, depth, R)
                         or _points_inside(F, fb, fa, vstart[la], vstart[la + 1], verts, fstart[lb], fstart[lb + 1], facets, depth, R)):
                     return COLLIDING  # a point of one hull deep inside the other: they overlap
+                # Both support tests ran: P holds la's points in fb's frame, where lb's are.
+                # GJK's separating axis certifies the hulls apart beyond top_margin.
+                if not apart:
+                    apart = _gjk(P[:vstart[la + 1] - vstart[la]], verts[vstart[lb]:vstart[lb + 1]], 2, 0.0, 0.0, 0.0,
+                                 top_margin, top_margin, 0.0, S)[0] > top_margin
                 hulls[la, lb] = 1 if apart else 2
             if hulls[la, lb] == 2:
                 undecided = True  # keep looking: a collision certified further on still decides
