@@ -87,6 +87,16 @@ CERTAIN_DEPTH = 0.001
 # 0.05 um). The 0.5 mm bands are 150 times the worst departure.
 CERTAIN_GAP = 0.0015
 CERTAIN_SELF_GAP = 0.0025
+# m: the forearm and the wrist_2 or wrist_3 link, whose hulls come closer than this, touch in
+# PyBullet (their margins, 1 mm each, are 2 mm). Measured on the kernel's geometry with GJK
+# against getClosestPoints at distance 0, 10,700 arm self pairs of configurations near contact
+# (episodes and frozen scenes): all 6,420 closer than 1.5 mm (all of them forearm-wrist_2 or
+# forearm-wrist_3), 3,794 of them overlapping, were contacts, none farther than 2.0000 mm was,
+# and PyBullet's distance exceeded the exact one less 2 mm by at most 2 um within 2.5 mm: the
+# 0.5 mm band is 250 times that. Other pairs get no such certificate: the gripper's pads are
+# boxes, whose margin lies inside, and PyBullet missed 3 of the gripper's 1,355 pairs closer
+# than 1.5 mm; against obstacles it missed 12 of 4,658 overlaps of a pad and a box.
+CERTAIN_SELF_CONTACT = 0.0015
 _KINDS = {"box": 0, "cylinder": 1, "trapezoid": 2}
 LOOSENESS = 0.004  # m: a hull is split until its balls stick out this little ...
 MOST_SPHERES = 4  # ... or it has this many (each costs in every check)
@@ -616,6 +626,7 @@ class BroadPhase:
             above_base=self._above_base, forearm_top=self._k_forearm_top, wrist_z=self._k_wrist_z,
             wrist_table=self._k_wrist_table, wrist_tables=self._k_wrist_tables, top_margin=CERTAIN_SELF_GAP,
             gap=CERTAIN_GAP, depth=CERTAIN_DEPTH, ground_tolerance=GROUND_TOLERANCE,
+            contact_gap=CERTAIN_SELF_CONTACT, contact_frames=FRAMES.index("tool0"),
         )
         self.set_obstacles(())
 

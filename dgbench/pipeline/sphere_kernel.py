@@ -345,7 +345,7 @@ def _gjk(A, Bp, mode, hx, hy, hz, certify, give_up, tolerance, W):
 @njit(cache=True, nogil=True)
 def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_half, kinds, link_frame, vstart, verts, dstart, dirs, support, nfaces, sphere_link, fstart, facets,
              self_a, self_b, self_r2, pair_plane, table_frames, tables, above_base, forearm_top, wrist_z,
-             wrist_table, wrist_tables, top_margin, gap, depth, ground_tolerance, bound_centre, bound_r2):
+             wrist_table, wrist_tables, top_margin, gap, depth, ground_tolerance, contact_gap, contact_frames, bound_centre, bound_r2):
     """FREE, COLLIDING or UNDECIDED for q (6,), by certificates that PyBullet's answer agrees with.
 
     Spheres (centre (S, 3) in their carrier frames, frame (S,)); obs (So,): the spheres tested
@@ -372,7 +372,9 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
     more than ``gap`` from the box. A self pair is free when its spheres or its plane
     separate it, or one link's directions or GJK's axis separate the two hulls by more than
     ``top_margin``; colliding when a point of one hull lies deeper than ``depth`` inside the
-    other (tested before GJK's axis). colliding when one vertex lies deeper than ``depth`` inside the obstacle
+    other (tested before GJK's axis), or, for the forearm against wrist_2 or wrist_3 (the
+    pairs with a plane whose wrist frame is below ``contact_frames``: the ones measured), GJK
+    finds points of the two hulls closer than ``contact_gap``. colliding when one vertex lies deeper than ``depth`` inside the obstacle
     itself (box or cylinder), or a corner of a box deeper than ``depth`` inside the link's
     hull (the link's points are its vertices and the centres of its largest faces). A link near the ground
     gets robot.py's test (its lowest vertex) within ``ground_tolerance``. Anything left (a
@@ -536,10 +538,16 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
                         or _points_inside(F, fb, fa, vstart[la], vstart[la + 1], verts, fstart[lb], fstart[lb + 1], facets, depth, R)):
                     return COLLIDING  # a point of one hull deep inside the other: they overlap
                 # Both support tests ran: P holds la's points in fb's frame, where lb's are.
-                # GJK's separating axis certifies the hulls apart beyond top_margin.
+                # GJK's separating axis certifies the hulls apart beyond top_margin; for the
+                # forearm against wrist_2 or wrist_3 (the pairs measured: pair_plane 5 or 6, below
+                # contact_frames, the gripper's frame), points closer than contact_gap certify a contact.
                 if not apart:
-                    apart = _gjk(P[:vstart[la + 1] - vstart[la]], verts[vstart[lb]:vstart[lb + 1]], 2, 0.0, 0.0, 0.0,
-                                 top_margin, top_margin, 0.0, S)[0] > top_margin
+                    arm = 0 <= pair_plane[p] < contact_frames
+                    lower, upper = _gjk(P[:vstart[la + 1] - vstart[la]], verts[vstart[lb]:vstart[lb + 1]], 2, 0.0, 0.0, 0.0,
+                                        top_margin, contact_gap if arm else top_margin, 0.0, S)
+                    if arm and upper <= contact_gap:
+                        return COLLIDING
+                    apart = lower > top_margin
                 hulls[la, lb] = 1 if apart else 2
             if hulls[la, lb] == 2:
                 undecided = True  # keep looking: a collision certified further on still decides
@@ -554,7 +562,7 @@ FLOATS = ("k", "centre", "obs_r2", "verts", "dirs", "support", "facets", "self_r
           "wrist_z", "wrist_tables", "scalars", "bound_centre", "bound_r2")
 INTS = ("frame", "obs", "obs_link", "obs_ground", "link_frame", "vstart", "dstart", "nfaces", "sphere_link", "fstart",
         "self_a", "self_b", "pair_plane", "table_frames", "wrist_table")
-SCALARS = ("above_base", "top_margin", "gap", "depth", "ground_tolerance")
+SCALARS = ("above_base", "top_margin", "gap", "depth", "ground_tolerance", "contact_gap", "contact_frames")
 
 
 def pack(**arrays) -> tuple[np.ndarray, np.ndarray]:
@@ -617,7 +625,8 @@ def classify(q, floats, ints, obs_h, obs_half, kinds):
                      _rows(ints, ints, j + 9), _table(floats, ints, 6), _rows(ints, ints, j + 10), _rows(ints, ints, j + 11),
                      _rows(floats, ints, 7), _rows(ints, ints, j + 12), _rows(ints, ints, j + 13), _table(floats, ints, 8),
                      s[0], _rows(floats, ints, 9), _rows(floats, ints, 10), _rows(ints, ints, j + 14),
-                     _table(floats, ints, 11), s[1], s[2], s[3], s[4], _table(floats, ints, 13), _rows(floats, ints, 14))
+                     _table(floats, ints, 11), s[1], s[2], s[3], s[4], s[5], int(s[6]), _table(floats, ints, 13),
+                     _rows(floats, ints, 14))
 
 
 @njit(cache=True, nogil=True)
