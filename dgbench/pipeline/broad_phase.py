@@ -97,6 +97,18 @@ CERTAIN_SELF_GAP = 0.0025
 # boxes, whose margin lies inside, and PyBullet missed 3 of the gripper's 1,355 pairs closer
 # than 1.5 mm; against obstacles it missed 12 of 4,658 overlaps of a pad and a box.
 CERTAIN_SELF_CONTACT = 0.0015
+# m: PyBullet's box or cylinder obstacle is its core, the shape shrunk by OBSTACLE_CORE on every
+# side, grown by OBSTACLE_CORE again (the margin inside it: edges rounded); a mesh link (margin
+# 1 mm) touches it when their distance is at most 2 mm. Measured with GJK on the kernel's
+# geometry against getClosestPoints at distance 0 (20,000 random placements each, exact gaps
+# -: overlapping, to 6 mm, every moving link, openings 0 to 0.6): of the mesh links' pairs
+# closer than CERTAIN_CONTACT to the core, 4,347 with boxes and 4,426 with cylinders, every one
+# was a contact, and no pair without a contact was closer to the core than 2.0000 mm (boxes)
+# or 1.9268 mm (cylinders): the 0.5 mm band is 7 times the worst departure. Not for the pads,
+# boxes with their margin inside (PyBullet missed 19 of their 1,039 overlaps with boxes and
+# cylinders), nor trapezoid prisms (the kernel has only their bounding box).
+OBSTACLE_CORE = 0.001
+CERTAIN_CONTACT = 0.0015
 _KINDS = {"box": 0, "cylinder": 1, "trapezoid": 2}
 LOOSENESS = 0.004  # m: a hull is split until its balls stick out this little ...
 MOST_SPHERES = 4  # ... or it has this many (each costs in every check)
@@ -626,7 +638,10 @@ class BroadPhase:
             above_base=self._above_base, forearm_top=self._k_forearm_top, wrist_z=self._k_wrist_z,
             wrist_table=self._k_wrist_table, wrist_tables=self._k_wrist_tables, top_margin=CERTAIN_SELF_GAP,
             gap=CERTAIN_GAP, depth=CERTAIN_DEPTH, ground_tolerance=GROUND_TOLERANCE,
-            contact_gap=CERTAIN_SELF_CONTACT, contact_frames=FRAMES.index("tool0"),
+            self_contact_gap=CERTAIN_SELF_CONTACT, contact_frames=FRAMES.index("tool0"),
+            # the links whose hull is a PyBullet mesh (a box shape has 8 vertices; a mesh of 8 is left out too)
+            mesh_link=[len(np.unique(s.vertices, axis=0)) != 8 for s in shapes], contact_gap=CERTAIN_CONTACT,
+            core=OBSTACLE_CORE,
         )
         self.set_obstacles(())
 

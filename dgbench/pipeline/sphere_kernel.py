@@ -345,7 +345,8 @@ def _gjk(A, Bp, mode, hx, hy, hz, certify, give_up, tolerance, W):
 @njit(cache=True, nogil=True)
 def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_half, kinds, link_frame, vstart, verts, dstart, dirs, support, nfaces, sphere_link, fstart, facets,
              self_a, self_b, self_r2, pair_plane, table_frames, tables, above_base, forearm_top, wrist_z,
-             wrist_table, wrist_tables, top_margin, gap, depth, ground_tolerance, contact_gap, contact_frames, bound_centre, bound_r2):
+             wrist_table, wrist_tables, top_margin, gap, depth, ground_tolerance, self_contact_gap, contact_frames, mesh_link,
+             contact_gap, core, bound_centre, bound_r2):
     """FREE, COLLIDING or UNDECIDED for q (6,), by certificates that PyBullet's answer agrees with.
 
     Spheres (centre (S, 3) in their carrier frames, frame (S,)); obs (So,): the spheres tested
@@ -369,12 +370,14 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
     hull does too), or the box lies more than ``gap`` beyond one of the link's support
     planes (separating axes: the box's faces, and the link's directions), or, when neither
     does and no collision is certified, GJK's separating axis (:func:`_gjk`) puts the hull
-    more than ``gap`` from the box. A self pair is free when its spheres or its plane
+    more than ``gap`` from the box; colliding, for a mesh link (mesh_link (L,)) and a box or
+    cylinder, when GJK finds the hull closer than ``contact_gap`` to the shape shrunk by
+    ``core`` (PyBullet's core of it). A self pair is free when its spheres or its plane
     separate it, or one link's directions or GJK's axis separate the two hulls by more than
     ``top_margin``; colliding when a point of one hull lies deeper than ``depth`` inside the
     other (tested before GJK's axis), or, for the forearm against wrist_2 or wrist_3 (the
     pairs with a plane whose wrist frame is below ``contact_frames``: the ones measured), GJK
-    finds points of the two hulls closer than ``contact_gap``. colliding when one vertex lies deeper than ``depth`` inside the obstacle
+    finds points of the two hulls closer than ``self_contact_gap``. colliding when one vertex lies deeper than ``depth`` inside the obstacle
     itself (box or cylinder), or a corner of a box deeper than ``depth`` inside the link's
     hull (the link's points are its vertices and the centres of its largest faces). A link near the ground
     gets robot.py's test (its lowest vertex) within ``ground_tolerance``. Anything left (a
@@ -511,8 +514,16 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
                 # The exact distance's lower bound (GJK's best separating axis) to the box (a
                 # cylinder's and a prism's bounding box: farther from the link than the shape)
                 # certifies the pair free beyond gap (see broad_phase.CERTAIN_GAP).
-                if _gjk(P[:vstart[l + 1] - vstart[l]], P, 0, hx, hy, hz, gap, gap, 0.0, S)[0] <= gap:
-                    undecided = True
+                n_points = vstart[l + 1] - vstart[l]
+                if _gjk(P[:n_points], P, 0, hx, hy, hz, gap, gap, 0.0, S)[0] > gap:
+                    continue
+                # PyBullet's box or cylinder is its core (the shape shrunk by core) grown by
+                # core: a mesh link (margin 1 mm) closer than contact_gap to the core touches it
+                # (see broad_phase.CERTAIN_CONTACT; not a prism, of which only the box is known).
+                if kind <= 1 and mesh_link[l] and _gjk(P[:n_points], P, kind, hx - core, hy - core, hz - core,
+                                                      contact_gap, contact_gap, 0.0, S)[1] <= contact_gap:
+                    return COLLIDING
+                undecided = True
     hulls = np.zeros((n_links, n_links), dtype=np.int8)  # self pairs of links: 1 apart, 2 not shown
     top = forearm_top[_cell(H + q[3], m)] + top_margin if forearm_top.shape[0] else 0.0
     c6 = _cell(q[5], m)
@@ -540,12 +551,12 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
                 # Both support tests ran: P holds la's points in fb's frame, where lb's are.
                 # GJK's separating axis certifies the hulls apart beyond top_margin; for the
                 # forearm against wrist_2 or wrist_3 (the pairs measured: pair_plane 5 or 6, below
-                # contact_frames, the gripper's frame), points closer than contact_gap certify a contact.
+                # contact_frames, the gripper's frame), points closer than self_contact_gap certify a contact.
                 if not apart:
                     arm = 0 <= pair_plane[p] < contact_frames
                     lower, upper = _gjk(P[:vstart[la + 1] - vstart[la]], verts[vstart[lb]:vstart[lb + 1]], 2, 0.0, 0.0, 0.0,
-                                        top_margin, contact_gap if arm else top_margin, 0.0, S)
-                    if arm and upper <= contact_gap:
+                                        top_margin, self_contact_gap if arm else top_margin, 0.0, S)
+                    if arm and upper <= self_contact_gap:
                         return COLLIDING
                     apart = lower > top_margin
                 hulls[la, lb] = 1 if apart else 2
@@ -561,8 +572,8 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
 FLOATS = ("k", "centre", "obs_r2", "verts", "dirs", "support", "facets", "self_r2", "tables", "forearm_top",
           "wrist_z", "wrist_tables", "scalars", "bound_centre", "bound_r2")
 INTS = ("frame", "obs", "obs_link", "obs_ground", "link_frame", "vstart", "dstart", "nfaces", "sphere_link", "fstart",
-        "self_a", "self_b", "pair_plane", "table_frames", "wrist_table")
-SCALARS = ("above_base", "top_margin", "gap", "depth", "ground_tolerance", "contact_gap", "contact_frames")
+        "self_a", "self_b", "pair_plane", "table_frames", "wrist_table", "mesh_link")
+SCALARS = ("above_base", "top_margin", "gap", "depth", "ground_tolerance", "self_contact_gap", "contact_frames", "contact_gap", "core")
 
 
 def pack(**arrays) -> tuple[np.ndarray, np.ndarray]:
@@ -625,8 +636,8 @@ def classify(q, floats, ints, obs_h, obs_half, kinds):
                      _rows(ints, ints, j + 9), _table(floats, ints, 6), _rows(ints, ints, j + 10), _rows(ints, ints, j + 11),
                      _rows(floats, ints, 7), _rows(ints, ints, j + 12), _rows(ints, ints, j + 13), _table(floats, ints, 8),
                      s[0], _rows(floats, ints, 9), _rows(floats, ints, 10), _rows(ints, ints, j + 14),
-                     _table(floats, ints, 11), s[1], s[2], s[3], s[4], s[5], int(s[6]), _table(floats, ints, 13),
-                     _rows(floats, ints, 14))
+                     _table(floats, ints, 11), s[1], s[2], s[3], s[4], s[5], int(s[6]), _rows(ints, ints, j + 15), s[7], s[8],
+                     _table(floats, ints, 13), _rows(floats, ints, 14))
 
 
 @njit(cache=True, nogil=True)
