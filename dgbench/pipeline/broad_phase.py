@@ -95,13 +95,13 @@ CERTAIN_SELF_GAP = 0.0025
 # and PyBullet's distance exceeded the exact one less 2 mm by at most 2 um within 2.5 mm: the
 # 0.5 mm band is 250 times that. Other pairs get no such certificate: the gripper's pads are
 # boxes, whose margin lies inside, and PyBullet missed 3 of the gripper's 1,355 pairs closer
-# than 1.5 mm; against obstacles it missed 12 of 4,658 overlaps of a pad and a box.
+# than 1.5 mm (see OBSTACLE_CORE for the pads against obstacles).
 CERTAIN_SELF_CONTACT = 0.0015
 # m: PyBullet's box or cylinder obstacle is its core, the shape shrunk by OBSTACLE_CORE on every
 # side, grown by OBSTACLE_CORE again (the margin inside it: edges rounded); a mesh link (margin
 # 1 mm) touches it when their distance is at most 2 mm. Measured with GJK on the kernel's
-# geometry against getClosestPoints at distance 0 (20,000 random placements each, exact gaps
-# -: overlapping, to 6 mm, every moving link, openings 0 to 0.6): of the mesh links' pairs
+# geometry against getClosestPoints at distance 0 (20,000 random placements each, a quarter
+# overlapping, the others at exact gaps up to 6 mm, every moving link, openings 0 to 0.6): of the mesh links' pairs
 # closer than CERTAIN_CONTACT to the core, 4,347 with boxes and 4,426 with cylinders, every one
 # was a contact, and no pair without a contact was closer to the core than 2.0000 mm (boxes)
 # or 1.9268 mm (cylinders): the 0.5 mm band is 7 times the worst departure. Not for the pads,

@@ -12,8 +12,11 @@ answers do not change.
 Where the quick tests leave a (link, obstacle) pair or a self pair, :func:`_gjk` bounds the
 exact distance between the link's hull and the obstacle's box (or the other hull) from below
 by GJK's best separating axis, and certifies the pair free beyond the margins PyBullet adds
-(measured: broad_phase.CERTAIN_GAP). It decides about half the configurations the quick tests
-left, for a few microseconds each instead of PyBullet's 150 to 200.
+(measured: broad_phase.CERTAIN_GAP); and from above by a pair of points, which certifies a
+contact where PyBullet's measured margins make one certain (a mesh link and a box's or a
+cylinder's core, broad_phase.OBSTACLE_CORE; the forearm and a wrist link,
+broad_phase.CERTAIN_SELF_CONTACT). On real episodes' checks that leaves 1.6 % of them to
+PyBullet instead of 8 %, for a few microseconds each instead of PyBullet's 150 to 200.
 """
 
 from __future__ import annotations
