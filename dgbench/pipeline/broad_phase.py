@@ -87,6 +87,12 @@ CERTAIN_DEPTH = 0.001
 # 0.05 um). The 0.5 mm bands are 150 times the worst departure.
 CERTAIN_GAP = 0.0015
 CERTAIN_SELF_GAP = 0.0025
+# m: the separations GJK's bound (exact but for rounding) must exceed: the margins and a 0.1 mm
+# band, 30 times the worst departure above and 100 times the float32 poses' error. Between the
+# margins and the band's edge the measurements held 2,973 obstacle pairs (1 to 1.1 mm) and 341
+# self pairs (2 to 2.1 mm), none of them a contact.
+HULL_GAP = 0.0011
+HULL_SELF_GAP = 0.0021
 # m: the forearm and the wrist_2 or wrist_3 link, whose hulls come closer than this, touch in
 # PyBullet (their margins, 1 mm each, are 2 mm). Measured on the kernel's geometry with GJK
 # against getClosestPoints at distance 0, 10,700 arm self pairs of configurations near contact
@@ -641,7 +647,7 @@ class BroadPhase:
             self_contact_gap=CERTAIN_SELF_CONTACT, contact_frames=FRAMES.index("tool0"),
             # the links whose hull is a PyBullet mesh (a box shape has 8 vertices; a mesh of 8 is left out too)
             mesh_link=[len(np.unique(s.vertices, axis=0)) != 8 for s in shapes], contact_gap=CERTAIN_CONTACT,
-            core=OBSTACLE_CORE,
+            core=OBSTACLE_CORE, hull_gap=HULL_GAP, hull_self_gap=HULL_SELF_GAP,
         )
         self.set_obstacles(())
 

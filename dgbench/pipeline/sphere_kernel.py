@@ -12,7 +12,7 @@ answers do not change.
 Where the quick tests leave a (link, obstacle) pair or a self pair, :func:`_gjk` bounds the
 exact distance between the link's hull and the obstacle's box (or the other hull) from below
 by GJK's best separating axis, and certifies the pair free beyond the margins PyBullet adds
-(measured: broad_phase.CERTAIN_GAP); and from above by a pair of points, which certifies a
+and a thin band (measured: broad_phase.HULL_GAP); and from above by a pair of points, which certifies a
 contact where PyBullet's measured margins make one certain (a mesh link and a box's or a
 cylinder's core, broad_phase.OBSTACLE_CORE; the forearm and a wrist link,
 broad_phase.CERTAIN_SELF_CONTACT). On real episodes' checks that leaves 1.6 % of them to
@@ -349,7 +349,7 @@ def _gjk(A, Bp, mode, hx, hy, hz, certify, give_up, tolerance, W):
 def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_half, kinds, link_frame, vstart, verts, dstart, dirs, support, nfaces, sphere_link, fstart, facets,
              self_a, self_b, self_r2, pair_plane, table_frames, tables, above_base, forearm_top, wrist_z,
              wrist_table, wrist_tables, top_margin, gap, depth, ground_tolerance, self_contact_gap, contact_frames, mesh_link,
-             contact_gap, core, bound_centre, bound_r2):
+             contact_gap, core, hull_gap, hull_self_gap, bound_centre, bound_r2):
     """FREE, COLLIDING or UNDECIDED for q (6,), by certificates that PyBullet's answer agrees with.
 
     Spheres (centre (S, 3) in their carrier frames, frame (S,)); obs (So,): the spheres tested
@@ -373,11 +373,11 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
     hull does too), or the box lies more than ``gap`` beyond one of the link's support
     planes (separating axes: the box's faces, and the link's directions), or, when neither
     does and no collision is certified, GJK's separating axis (:func:`_gjk`) puts the hull
-    more than ``gap`` from the box; colliding, for a mesh link (mesh_link (L,)) and a box or
+    more than ``hull_gap`` from the box; colliding, for a mesh link (mesh_link (L,)) and a box or
     cylinder, when GJK finds the hull closer than ``contact_gap`` to the shape shrunk by
     ``core`` (PyBullet's core of it). A self pair is free when its spheres or its plane
-    separate it, or one link's directions or GJK's axis separate the two hulls by more than
-    ``top_margin``; colliding when a point of one hull lies deeper than ``depth`` inside the
+    separate it, or one link's directions separate the two hulls by more than ``top_margin``
+    or GJK's axis by more than ``hull_self_gap``; colliding when a point of one hull lies deeper than ``depth`` inside the
     other (tested before GJK's axis), or, for the forearm against wrist_2 or wrist_3 (the
     pairs with a plane whose wrist frame is below ``contact_frames``: the ones measured), GJK
     finds points of the two hulls closer than ``self_contact_gap``. colliding when one vertex lies deeper than ``depth`` inside the obstacle
@@ -516,9 +516,9 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
                     return COLLIDING
                 # The exact distance's lower bound (GJK's best separating axis) to the box (a
                 # cylinder's and a prism's bounding box: farther from the link than the shape)
-                # certifies the pair free beyond gap (see broad_phase.CERTAIN_GAP).
+                # certifies the pair free beyond hull_gap (see broad_phase.HULL_GAP).
                 n_points = vstart[l + 1] - vstart[l]
-                if _gjk(P[:n_points], P, 0, hx, hy, hz, gap, gap, 0.0, S)[0] > gap:
+                if _gjk(P[:n_points], P, 0, hx, hy, hz, hull_gap, hull_gap, 0.0, S)[0] > hull_gap:
                     continue
                 # PyBullet's box or cylinder is its core (the shape shrunk by core) grown by
                 # core: a mesh link (margin 1 mm) closer than contact_gap to the core touches it
@@ -552,16 +552,16 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
                         or _points_inside(F, fb, fa, vstart[la], vstart[la + 1], verts, fstart[lb], fstart[lb + 1], facets, depth, R)):
                     return COLLIDING  # a point of one hull deep inside the other: they overlap
                 # Both support tests ran: P holds la's points in fb's frame, where lb's are.
-                # GJK's separating axis certifies the hulls apart beyond top_margin; for the
+                # GJK's separating axis certifies the hulls apart beyond hull_self_gap; for the
                 # forearm against wrist_2 or wrist_3 (the pairs measured: pair_plane 5 or 6, below
                 # contact_frames, the gripper's frame), points closer than self_contact_gap certify a contact.
                 if not apart:
                     arm = 0 <= pair_plane[p] < contact_frames
                     lower, upper = _gjk(P[:vstart[la + 1] - vstart[la]], verts[vstart[lb]:vstart[lb + 1]], 2, 0.0, 0.0, 0.0,
-                                        top_margin, self_contact_gap if arm else top_margin, 0.0, S)
+                                        hull_self_gap, self_contact_gap if arm else hull_self_gap, 0.0, S)
                     if arm and upper <= self_contact_gap:
                         return COLLIDING
-                    apart = lower > top_margin
+                    apart = lower > hull_self_gap
                 hulls[la, lb] = 1 if apart else 2
             if hulls[la, lb] == 2:
                 undecided = True  # keep looking: a collision certified further on still decides
@@ -576,7 +576,8 @@ FLOATS = ("k", "centre", "obs_r2", "verts", "dirs", "support", "facets", "self_r
           "wrist_z", "wrist_tables", "scalars", "bound_centre", "bound_r2")
 INTS = ("frame", "obs", "obs_link", "obs_ground", "link_frame", "vstart", "dstart", "nfaces", "sphere_link", "fstart",
         "self_a", "self_b", "pair_plane", "table_frames", "wrist_table", "mesh_link")
-SCALARS = ("above_base", "top_margin", "gap", "depth", "ground_tolerance", "self_contact_gap", "contact_frames", "contact_gap", "core")
+SCALARS = ("above_base", "top_margin", "gap", "depth", "ground_tolerance", "self_contact_gap", "contact_frames", "contact_gap", "core",
+           "hull_gap", "hull_self_gap")
 
 
 def pack(**arrays) -> tuple[np.ndarray, np.ndarray]:
@@ -639,7 +640,7 @@ def classify(q, floats, ints, obs_h, obs_half, kinds):
                      _rows(ints, ints, j + 9), _table(floats, ints, 6), _rows(ints, ints, j + 10), _rows(ints, ints, j + 11),
                      _rows(floats, ints, 7), _rows(ints, ints, j + 12), _rows(ints, ints, j + 13), _table(floats, ints, 8),
                      s[0], _rows(floats, ints, 9), _rows(floats, ints, 10), _rows(ints, ints, j + 14),
-                     _table(floats, ints, 11), s[1], s[2], s[3], s[4], s[5], int(s[6]), _rows(ints, ints, j + 15), s[7], s[8],
+                     _table(floats, ints, 11), s[1], s[2], s[3], s[4], s[5], int(s[6]), _rows(ints, ints, j + 15), s[7], s[8], s[9], s[10],
                      _table(floats, ints, 13), _rows(floats, ints, 14))
 
 
