@@ -15,7 +15,7 @@ by GJK's best separating axis, and certifies the pair free beyond the margins Py
 and a thin band (measured: broad_phase.HULL_GAP); and from above by a pair of points, which certifies a
 contact where PyBullet's measured margins make one certain (a mesh link and a box's or a
 cylinder's core, broad_phase.OBSTACLE_CORE; the forearm and a wrist link,
-broad_phase.CERTAIN_SELF_CONTACT). On real episodes' checks that leaves 1.6 % of them to
+broad_phase.CERTAIN_SELF_CONTACT). On real episodes' checks that leaves 1.3 % of them to
 PyBullet instead of 8 %, for a few microseconds each instead of PyBullet's 150 to 200.
 """
 
