@@ -195,3 +195,28 @@ def test_recorded_paths_are_relative_to_the_working_directory(tmp_path, monkeypa
     monkeypatch.chdir(tmp_path)
     assert tf.shown_path(tmp_path / "results" / "grid.parquet") == str(Path("results") / "grid.parquet")
     assert tf.shown_path("/elsewhere/grid.parquet") == "/elsewhere/grid.parquet"
+
+
+def test_smac_proposals_do_not_depend_on_this_processs_hash_seed(tmp_path):
+    """SMAC's search iterates over sets: its proposals changed with PYTHONHASHSEED until it ran
+    in a child interpreter with a fixed one. Two parents with different hash seeds must agree."""
+    import subprocess
+    import sys
+
+    script = (
+        "import sys; from pathlib import Path\n"
+        "from dgbench.tuning.bo import BOSpec, SmacProcess\n"
+        "with SmacProcess(BOSpec(iterations=12, trials=1, seed=5, initial=3), Path(sys.argv[1])) as s:\n"
+        "    out = []\n"
+        "    for _ in range(6):\n"
+        "        la, tb, *_ = s.ask(); out.append((la, tb)); s.tell(abs(la - 1.0) / 8 + abs(tb - 0.5) / 4)\n"
+        "print(out)\n"
+    )
+    runs = []
+    for seed in ("1", "2"):
+        env = dict(__import__("os").environ, PYTHONHASHSEED=seed)
+        done = subprocess.run([sys.executable, "-c", script, str(tmp_path / seed)], env=env, capture_output=True,
+                              text=True, timeout=300)
+        assert done.returncode == 0, done.stderr[-2000:]
+        runs.append(done.stdout.strip().splitlines()[-1])
+    assert runs[0] == runs[1]

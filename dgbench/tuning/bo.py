@@ -13,8 +13,10 @@ Resuming. The history (``<out>/history.parquet``, one row per evaluation) is the
 SMAC's own files: SMAC is rebuilt with the same seed and initial design and the history is
 replayed through ask/tell (SMAC is deterministic given its seed and the costs told, so each
 replayed proposal must equal the recorded one; a mismatch, e.g. another SMAC version, is
-refused). The evaluation that was running when the run was killed is then proposed again and
-its trials resume from the runner's store. So a killed run loses nothing, and a finished one
+refused). Its proposals also depend on Python's string hashing, so SMAC runs in a child
+interpreter with a fixed PYTHONHASHSEED (`SmacProcess`). The evaluation that was running when
+the run was killed is then proposed again and its trials resume from the runner's store. A
+finished history is not replayed (rewriting its best-pair file needs no SMAC). So a killed run loses nothing, and a finished one
 can be extended with a larger ``iterations`` (with the same ``initial`` design size:
 the default, SMAC's rule min(20, iterations / 4), depends on ``iterations``; the history
 records it, pass it as ``--initial`` to extend).
@@ -156,10 +158,90 @@ def _optimizer(spec: BOSpec, out: Path):
     return HPO(scenario, never_called, initial_design=initial, overwrite=True, logging_level=40)
 
 
-def _proposal(info) -> tuple[float, float, float, float]:
+def _proposal(info) -> tuple[float, float, float, float, str]:
     c = info.config
     la, tb = float(c["look_ahead"]), float(c["time_budget"])
-    return round(la, DECIMALS), round(tb, DECIMALS), la, tb
+    return round(la, DECIMALS), round(tb, DECIMALS), la, tb, str(getattr(c, "origin", "") or "")
+
+
+HASH_SEED = "0"  # SMAC's proposals depend on Python's string hashing (set order in its search)
+
+
+def _smac_server(conn, spec: BOSpec, out: str) -> None:
+    """SMAC's side of `SmacProcess`: answers "ask" with a proposal and "tell" with nothing."""
+    from smac.runhistory.dataclasses import TrialValue
+
+    smac, pending = _optimizer(spec, Path(out)), None
+    while True:
+        message = conn.recv()
+        if message[0] == "ask":
+            pending = smac.ask()
+            conn.send(_proposal(pending))
+        elif message[0] == "tell":
+            smac.tell(pending, TrialValue(cost=message[1]))
+            pending = None
+            conn.send(None)
+        else:
+            conn.close()
+            return
+
+
+class SmacProcess:
+    """SMAC driven by ask/tell in a child interpreter started with PYTHONHASHSEED=0.
+
+    SMAC3's local search iterates over sets, so with Python's per-process string hashing the
+    same seed and the same costs gave other proposals in another process: a history could not
+    be replayed, a run not repeated. A fresh interpreter with a fixed hash seed makes the
+    proposals a function of (seed, costs told) again, whatever this process's hash seed.
+    """
+
+    def __init__(self, spec: BOSpec, out: Path):
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")  # a new interpreter: it reads PYTHONHASHSEED at start
+        self._conn, child = ctx.Pipe()
+        before = os.environ.get("PYTHONHASHSEED")
+        os.environ["PYTHONHASHSEED"] = HASH_SEED
+        try:
+            self._proc = ctx.Process(target=_smac_server, args=(child, spec, str(out)), daemon=True)
+            self._proc.start()
+        finally:
+            if before is None:
+                del os.environ["PYTHONHASHSEED"]
+            else:
+                os.environ["PYTHONHASHSEED"] = before
+        child.close()
+
+    def _call(self, *message):
+        try:
+            self._conn.send(message)
+            return self._conn.recv()
+        except (EOFError, BrokenPipeError, ConnectionResetError):
+            raise RuntimeError(f"SMAC's process ended unexpectedly (exit code {self._proc.exitcode})") from None
+
+    def ask(self) -> tuple[float, float, float, float, str]:
+        """(look-ahead, budget) rounded to the ms, SMAC's own values, and where they came from."""
+        return self._call("ask")
+
+    def tell(self, cost: float) -> None:
+        self._call("tell", float(cost))
+
+    def close(self) -> None:
+        if self._proc.is_alive():
+            try:
+                self._conn.send(("close",))
+            except (BrokenPipeError, OSError):
+                pass
+            self._proc.join(10)
+        if self._proc.is_alive():
+            self._proc.kill()
+        self._conn.close()
+
+    def __enter__(self) -> SmacProcess:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 def _check_history(rows: list[dict], spec: BOSpec, version: str, path: Path) -> None:
@@ -179,30 +261,39 @@ def _check_history(rows: list[dict], spec: BOSpec, version: str, path: Path) -> 
 def run_bo(spec: BOSpec, out_dir: str | os.PathLike, workers: int,
            on_progress: Callable[[BOProgress], None] | None = None) -> BOResult:
     """Runs (or resumes, or extends) the optimisation; the history is rewritten after every evaluation."""
-    from smac.runhistory.dataclasses import TrialValue
-
     out = Path(out_dir)
     runs_dir = out / RUNS
     history_path = out / HISTORY_FILE
     version = suite_version(spec.setup, spec.scenarios_dir)
     rows = read_table(history_path, HISTORY_SCHEMA).to_pylist() if history_path.exists() else []
     _check_history(rows, spec, version, history_path)
-    smac = _optimizer(spec, out)
-    scores: list[PairScore] = []
-    for row in rows[: spec.iterations]:  # replay
-        info = smac.ask()
-        la, tb, _, _ = _proposal(info)
+    scores = [_score_of(row) for row in rows[: spec.iterations]]
+    if len(scores) < spec.iterations:  # a finished history needs no SMAC (e.g. to rewrite the tuned file)
+        with SmacProcess(spec, out) as smac:
+            _replay(smac, rows, history_path)
+            _evaluate(smac, spec, rows, scores, version, runs_dir, history_path, workers, on_progress)
+    history = pa.Table.from_pylist(rows[: spec.iterations], schema=HISTORY_SCHEMA)
+    return BOResult(scores, best(scores), history, history_path, draw_history(history, out / HISTORY_PLOT))
+
+
+def _replay(smac: SmacProcess, rows: list[dict], history_path: Path) -> None:
+    """Tell SMAC the stored evaluations again; each of its proposals must be the stored one."""
+    for row in rows:
+        la, tb, *_ = smac.ask()
         if (la, tb) != (row["look_ahead"], row["time_budget"]):
             raise HistoryError(
                 f"{history_path}: replaying evaluation {row['iteration']}, SMAC {smac_version()} proposes "
                 f"({la}, {tb}) where the history has ({row['look_ahead']}, {row['time_budget']}) "
                 f"(made with SMAC {row['smac_version']}); pass another --out to start afresh")
-        smac.tell(info, TrialValue(cost=row["cost"]))
-        scores.append(_score_of(row))
+        smac.tell(row["cost"])
+
+
+def _evaluate(smac: SmacProcess, spec: BOSpec, rows: list[dict], scores: list[PairScore], version: str,
+              runs_dir: Path, history_path: Path, workers: int, on_progress) -> None:
+    """The evaluations after the stored ones, each appended to `rows` and written at once."""
     replayed = len(scores)
     for i in range(replayed, spec.iterations):
-        info = smac.ask()
-        la, tb, pla, ptb = _proposal(info)
+        la, tb, pla, ptb, origin = smac.ask()
         rs = pair_run_spec(spec.setup, la, tb, version, spec.clock, spec.scenarios_dir)
         so_far = best(scores).success_rate if scores else None
 
@@ -214,12 +305,12 @@ def run_bo(spec: BOSpec, out_dir: str | os.PathLike, workers: int,
         report(None, RunProgress(total=spec.trials))
         score = evaluate_pair(rs, spec.trials, runs_dir, workers, report)
         cost = 1.0 - score.success_rate
-        smac.tell(info, TrialValue(cost=cost))
+        smac.tell(cost)
         scores.append(score)
         incumbent = best(scores)
         rows.append({
             "iteration": i, "look_ahead": la, "time_budget": tb, "proposed_look_ahead": pla,
-            "proposed_time_budget": ptb, "origin": str(getattr(info.config, "origin", "") or ""), "cost": cost,
+            "proposed_time_budget": ptb, "origin": origin, "cost": cost,
             "success_rate": score.success_rate, "ci_low": score.ci_low, "ci_high": score.ci_high,
             "grasp_time_mean": score.grasp_time_mean, "grasp_time_std": score.grasp_time_std,
             "n_trials": score.n_trials, "n_success": score.n_success, "agent": score.agent,
@@ -229,10 +320,8 @@ def run_bo(spec: BOSpec, out_dir: str | os.PathLike, workers: int,
             "benchmark_version": version, "clock": spec.clock, "smac_version": smac_version(),
             "trials_file": score.trials_file,
         })
-        out.mkdir(parents=True, exist_ok=True)
+        history_path.parent.mkdir(parents=True, exist_ok=True)
         write_parquet(pa.Table.from_pylist(rows, schema=HISTORY_SCHEMA), history_path)
-    history = pa.Table.from_pylist(rows[: spec.iterations], schema=HISTORY_SCHEMA)
-    return BOResult(scores, best(scores), history, history_path, draw_history(history, out / HISTORY_PLOT))
 
 
 def draw_history(history: pa.Table, path: Path) -> Path:
