@@ -169,7 +169,12 @@ HASH_SEED = "0"  # SMAC's proposals depend on Python's string hashing (set order
 
 def _smac_server(conn, spec: BOSpec, out: str) -> None:
     """SMAC's side of `SmacProcess`: answers "ask" with a proposal and "tell" with nothing."""
+    import warnings
+
     from smac.runhistory.dataclasses import TrialValue
+
+    # its random forest asks for parallel jobs, which a daemon process cannot start: one job, said once per fit
+    warnings.filterwarnings("ignore", message="Loky-backed parallel loops cannot be called in a multiprocessing")
 
     smac, pending = _optimizer(spec, Path(out)), None
     while True:
