@@ -364,7 +364,7 @@ def draw_history(history: pa.Table, path: Path) -> Path:
     bx.set_ylim(TIME_BUDGET_RANGE)
     bx.set_xlabel("look-ahead T_L (s)")
     bx.set_ylabel("time budget T_T (s)")
-    bx.legend(fontsize=8, loc="upper right")
+    bx.legend(fontsize=8, loc="best", markerscale=0.6)
     fig.colorbar(points, ax=bx, label="success rate")
     fig.suptitle(f"BO (SMAC3) on {rows[0]['setup']}: {len(rows)} evaluations, seed {rows[0]['seed']}", fontsize=10)
     fig.text(0.01, 0.005, rows[0]["benchmark_version"], fontsize=6, color="grey")
