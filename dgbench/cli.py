@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from collections import Counter
@@ -16,8 +17,17 @@ from . import __version__
 from .scenario import ScenarioError
 from .setups import SETUPS, SUITE_SEED
 
-console = Console()
-err_console = Console(stderr=True)
+def _console(stderr: bool = False) -> Console:
+    """Rich's console; piped into a file or a log it would assume 80 columns and squeeze the
+    score tables, so it gets 160 there unless COLUMNS says otherwise."""
+    c = Console(stderr=stderr)
+    if not c.is_terminal and "COLUMNS" not in os.environ:
+        c = Console(stderr=stderr, width=160)
+    return c
+
+
+console = _console()
+err_console = _console(stderr=True)
 
 
 def _fail(message: str, code: int = 2):
