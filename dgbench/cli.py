@@ -165,6 +165,13 @@ def list_agents_cmd() -> None:
     console.print(table)
 
 
+def _warn_numerics() -> None:
+    from .numerics import check
+
+    for problem in check():
+        err_console.print(f"[yellow]numerics not pinned:[/] {problem}")
+
+
 @main.command()
 @click.option("--agent", "agent_spec", required=True, help="Agent name (see list-agents) or path/to/file.py:ClassName.")
 @click.option("--setup", required=True, type=click.Choice(list(SETUPS)))
@@ -197,6 +204,7 @@ def run(agent_spec, setup, trials, workers, clock, params, out_dir, scenarios) -
     rs = RunSpec(setup, agent_spec, dict(spec.params), spec.label, clock, str(scenarios) if scenarios else None,
                  benchmark_version(suite.checksum, COST_MODEL.version))
     console.print(f"[bold]{spec.label}[/] on [bold]{setup}[/]: {n} trials, {workers} workers, {clock} clock ({spec.origin})")
+    _warn_numerics()
     t0 = time.perf_counter()
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
                   TimeElapsedColumn(), TimeRemainingColumn(), console=console) as bar:

@@ -177,6 +177,7 @@ class RunMeta:
     agent_spec: str
     n_trials: int
     dgbench_version: str = __version__
+    numerics: str = ""  # numerics.fingerprint() of the run's processes ("" in runs made before it existed)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=1, sort_keys=True) + "\n"

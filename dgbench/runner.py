@@ -20,10 +20,11 @@ import signal
 import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 from . import __version__
+from .numerics import fingerprint
 from .results import IterationRow, ResultStore, RunMeta, TrialRow
 
 BATCH_SECONDS = 2.0  # flush finished trials to disk at least this often
@@ -41,6 +42,7 @@ class RunSpec:
     clock: str = "virtual"
     scenarios_dir: str | None = None
     benchmark_version: str = ""
+    numerics: str = ""  # the driver's numerics.fingerprint(); a worker with other numerics refuses to start
 
 
 @dataclass(frozen=True)
@@ -68,6 +70,10 @@ class _Worker:
         from .pipeline.episode import EpisodeConfig
         from .suites import load_setup
 
+        from .numerics import fingerprint
+
+        if spec.numerics and fingerprint() != spec.numerics:
+            raise RuntimeError(f"this worker's numerics ({fingerprint()}) are not the run's ({spec.numerics})")
         self.spec = spec
         self.scenario = load_setup(spec.setup, spec.scenarios_dir)
         self.grasps = load_grasps()
@@ -205,7 +211,9 @@ class RunProgress:
 def run(spec: RunSpec, n_trials: int, out_dir: str, executor: Executor, on_result: Callable[[TrialOutput, RunProgress], None] | None = None) -> ResultStore:
     """Runs the first `n_trials` trials not yet stored, appending as they finish; returns the
     consolidated store."""
-    meta = RunMeta(spec.setup, spec.agent_label, spec.benchmark_version, spec.clock, _spec_text(spec), n_trials, __version__)
+    spec = replace(spec, numerics=spec.numerics or fingerprint())
+    meta = RunMeta(spec.setup, spec.agent_label, spec.benchmark_version, spec.clock, _spec_text(spec), n_trials,
+                   __version__, spec.numerics)
     store = ResultStore(out_dir, spec.setup, spec.agent_label, meta)
     old = store.read_meta()
     if old is not None and old.benchmark_version != spec.benchmark_version:
@@ -213,8 +221,14 @@ def run(spec: RunSpec, n_trials: int, out_dir: str, executor: Executor, on_resul
             f"{store.run_path} holds results of benchmark version {old.benchmark_version}, this run is "
             f"{spec.benchmark_version}; move them away or pass another --out"
         )
-    store.write_meta(meta if old is None or old.n_trials < n_trials else old)
     done = store.done_ids()
+    if old is not None and old.numerics != spec.numerics and done:
+        raise RuntimeError(
+            f"{store.run_path} holds trials of other numerics ({old.numerics or 'made before dgbench recorded them'}), "
+            f"this process has {spec.numerics}: their rows may differ in the last bits, so they are not mixed; "
+            "move them away or pass another --out"
+        )
+    store.write_meta(meta if old is None or old.n_trials < n_trials or not done else old)
     todo = [k for k in range(n_trials) if k not in done]
     resumed = len([k for k in done if k < n_trials])
     progress = RunProgress(done=resumed, resumed=resumed, total=n_trials)

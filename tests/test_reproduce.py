@@ -1,6 +1,7 @@
 """Committed results are reproduced: a fresh run of the same trials gives the same rows.
 
-The rows under ``results/`` were computed by an earlier commit of the same benchmark version;
+The rows under ``results/`` were computed by an earlier commit of the same benchmark version
+and the same numerics (library versions and code paths, dgbench/numerics.py);
 any change since (a faster collision check, a reused world) must leave every trial row and
 every iteration row identical under the virtual clock. The fast subset reruns a few short
 trials; ``-m slow`` reruns all committed trials of the reference run.
@@ -14,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from dgbench.agent import prepare_agent
+from dgbench.numerics import fingerprint, pinnable
 from dgbench.results import read_iterations, read_run_meta, read_trials
 from dgbench.pipeline.clock import COST_MODEL
 from dgbench.runner import LocalPool, RunSpec, benchmark_version
@@ -30,6 +32,11 @@ def _reference():
     meta = read_run_meta(REFERENCE)
     if meta is None or meta.benchmark_version != benchmark_version(load_setup(meta.setup).checksum, COST_MODEL.version):
         pytest.skip(f"{REFERENCE.name} is of another benchmark version: rerun it, then this test applies")
+    # Rows agree to the last bit only between equal numerics (numerics.py): a machine that cannot
+    # take the pinned paths cannot reproduce them; one that can and differs is a failure.
+    if not pinnable():
+        pytest.skip(f"this machine cannot pin the numerics of {REFERENCE.name} ({meta.numerics})")
+    assert meta.numerics == fingerprint(), f"{REFERENCE.name} was made with numerics {meta.numerics!r}, this process has {fingerprint()!r}"
     return meta
 
 
