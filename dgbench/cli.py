@@ -251,13 +251,13 @@ def score(results_dir, against, exclude_mismatched, leaderboard, plot) -> None:
     render_scores(console, s)
     from .tuning.tuned import leaderboard_lines
 
+    paper = load_paper_table()
     figure = None
     if plot and s.num_rows:
         from .score_plot import draw_leaderboard
 
-        figure = draw_leaderboard(s, leaderboard.parent / "leaderboard.png", load_paper_table())
-    write_leaderboard(leaderboard, s, load_paper_table(), notes=leaderboard_lines(),
-                      figure=figure.name if figure else None)
+        figure = draw_leaderboard(s, leaderboard.parent / "leaderboard.png", paper)
+    write_leaderboard(leaderboard, s, paper, notes=leaderboard_lines(), figure=figure.name if figure else None)
     console.print(f"wrote {results_dir / 'scores.parquet'}, {leaderboard}" + (f" and {figure}" if figure else ""))
     if against:
         try:

@@ -37,7 +37,7 @@ def draw_leaderboard(scores: pa.Table, path: str | Path, paper_table: dict | Non
         for y, agent in zip(ys, agents):
             r = cells.get((setup, agent))
             ref = paper.get((setup, agent))
-            if r is not None:
+            if r is not None and r["success_rate"] is not None:  # a run with no trial yet has no rate
                 colour = "tab:blue" if r["complete"] else "tab:grey"
                 top.barh(y, r["success_rate"], color=colour, alpha=0.8, height=0.7)
                 top.errorbar(r["success_rate"], y, xerr=[[r["success_rate"] - r["ci_low"]], [r["ci_high"] - r["success_rate"]]],
@@ -60,7 +60,7 @@ def draw_leaderboard(scores: pa.Table, path: str | Path, paper_table: dict | Non
         for ax in (top, bottom):
             ax.grid(axis="x", alpha=0.3)
             ax.tick_params(labelsize=7)
-    labels = [PAPER_NAMES.get(a, a) if a in PAPER_NAMES else a for a in agents]
+    labels = [PAPER_NAMES.get(a, a) for a in agents]
     for ax in (axes[0][0], axes[1][0]):
         ax.set_yticks(list(ys), labels)
     handles = [plt.Rectangle((0, 0), 1, 1, color="tab:blue", alpha=0.8),

@@ -264,3 +264,17 @@ def test_score_draws_the_leaderboard_figure_and_links_it(tmp_path):
     assert "](leaderboard.png)" in board.read_text()
     out = CliRunner().invoke(main, ["score", "--results", str(results), "--leaderboard", str(board), "--no-plot"])
     assert out.exit_code == 0 and "leaderboard.png" not in board.read_text()
+
+
+def test_a_run_with_no_trial_yet_is_drawn_without_a_bar(tmp_path):
+    from click.testing import CliRunner
+
+    from dgbench.cli import main
+
+    results = tmp_path / "results"
+    write_run(results, "random", ["success", "collision"])
+    write_run(results, "fixed", [], n_expected=10)  # started, nothing stored yet: no success rate
+    board = tmp_path / "LEADERBOARD.md"
+    out = CliRunner().invoke(main, ["score", "--results", str(results), "--leaderboard", str(board)])
+    assert out.exit_code == 0, out.output
+    assert (tmp_path / "leaderboard.png").read_bytes()[:4] == b"\x89PNG" and "fixed" in board.read_text()
