@@ -215,13 +215,14 @@ class SmacProcess:
                 del os.environ["PYTHONHASHSEED"]
             else:
                 os.environ["PYTHONHASHSEED"] = before
-        child.close()
+            child.close()  # the child has its own copy; ours would keep a dead child's pipe open
 
     def _call(self, *message):
         try:
             self._conn.send(message)
             return self._conn.recv()
         except (EOFError, BrokenPipeError, ConnectionResetError):
+            self._proc.join(1)  # collected, so that its exit code is known
             raise RuntimeError(f"SMAC's process ended unexpectedly (exit code {self._proc.exitcode})") from None
 
     def ask(self) -> tuple[float, float, float, float, str]:
@@ -310,7 +311,6 @@ def _evaluate(smac: SmacProcess, spec: BOSpec, rows: list[dict], scores: list[Pa
         report(None, RunProgress(total=spec.trials))
         score = evaluate_pair(rs, spec.trials, runs_dir, workers, report)
         cost = 1.0 - score.success_rate
-        smac.tell(cost)
         scores.append(score)
         incumbent = best(scores)
         rows.append({
@@ -327,6 +327,7 @@ def _evaluate(smac: SmacProcess, spec: BOSpec, rows: list[dict], scores: list[Pa
         })
         history_path.parent.mkdir(parents=True, exist_ok=True)
         write_parquet(pa.Table.from_pylist(rows, schema=HISTORY_SCHEMA), history_path)
+        smac.tell(cost)  # after the row is stored: a SMAC that dies here loses no evaluation
 
 
 def draw_history(history: pa.Table, path: Path) -> Path:
