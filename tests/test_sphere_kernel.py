@@ -13,7 +13,9 @@ obstacles inflated as the episode plans them), configurations and the verdicts t
 them at commit 47e7f7d: random ones, ones near the obstacles (IK solutions and edges to them),
 small perturbations of undecided and colliding ones, and pairs within 1e-6 of where the
 verdict changes along an edge (the decision boundaries, where a reordered test could differ).
-``python tests/test_sphere_kernel.py`` regenerates that file from the kernel checked out.
+``python tests/test_sphere_kernel.py`` regenerates that file from the kernel checked out: run it
+only from a checkout of 47e7f7d (the verdicts are the reference the answers file is aligned
+with, index by index).
 
 tests/data/sphere_kernel_answers.npz holds ``is_valid``'s answers at commit b30568a (the
 kernel of 47e7f7d's verdicts, before the GJK certificates) for those configurations, and

@@ -568,8 +568,8 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
     return UNDECIDED if undecided else FREE
 
 
-# The robot's arrays, packed: a numba call unboxes each argument (about 75 ns each, 2.6 us for
-# the 36 of _classify, a third of a free configuration's cost), so the arrays that are fixed
+# The robot's arrays, packed: a numba call unboxes each argument (about 75 ns each: 2.6 us for
+# the 36 that _classify took before packing, a third of a free configuration's cost), so the arrays that are fixed
 # for a robot travel in two buffers, one of floats and one of integers whose head holds each
 # array's (offset, rows, columns). Unpacked, they are views of the same values: same verdicts.
 FLOATS = ("k", "centre", "obs_r2", "verts", "dirs", "support", "facets", "self_r2", "tables", "forearm_top",
