@@ -245,14 +245,24 @@ class MLPPredictor:
         la = np.atleast_1d(np.asarray(look_ahead, dtype=float))
         if len(history) == 0:
             raise ValueError("cannot predict from an empty history")
-        xy, yaw, n = right_aligned(history)
-        x, phi = history_features(xy, yaw, n)
+        feature, phi, last_xy, z = self._encoded(history)
         horizon = (now - history.times[-1]) + la
-        out = self.weights.decode(self.weights.encode(x)[0], horizon.astype(np.float32))
-        pos_xy, dyaw = decode_outputs(out, float(phi[0]), xy[0, -1])
-        z = history.poses[-Z_FRAMES:, 2].mean()
+        out = self.weights.decode(feature, horizon.astype(np.float32))
+        pos_xy, dyaw = decode_outputs(out, phi, last_xy)
         quat = yaw_rotate(history.latest[3:7], dyaw)
         return np.column_stack([pos_xy, np.full(len(la), z), quat])
+
+    def _encoded(self, history: PoseHistory) -> tuple[np.ndarray, float, np.ndarray, float]:
+        """The history's feature, frame angle, latest planar position and height, computed once
+        per history: perception keeps one history per 16 Hz frame, and the iterations within a
+        frame (a few ms each under the virtual clock) and their tools predict from it many times."""
+        hit = history.memo.get("mlp")
+        if hit is None or hit[0] is not self.weights:
+            xy, yaw, n = right_aligned(history)
+            x, phi = history_features(xy, yaw, n)
+            hit = history.memo["mlp"] = (self.weights, self.weights.encode(x)[0], float(phi[0]), xy[0, -1],
+                                         history.poses[-Z_FRAMES:, 2].mean())
+        return hit[1:]
 
 
 def default_predictor() -> MLPPredictor:
