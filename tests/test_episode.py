@@ -121,18 +121,23 @@ class UsesTools(Agent):
         poses = tools.predict_many([0.0, 2.0, 4.0])
         ik = tools.grasp_ik(poses[1])
         outcome = tools.plan(2.0, 0.05)
-        self.spent = tools.now() - t0
+        self.spent.append(tools.now() - t0)
         self.found = ik.found, outcome.success
         return MetaParams(2.0, 0.5)
+
+    def reset(self, info):
+        self.spent = []
 
 
 def test_tool_calls_are_charged_to_the_clock():
     agent = UsesTools()
     plain = run_episode("test", easy(), Always(2.0, 0.5), "always", GRASPS["tomato_soup_can"], EpisodeConfig(time_cap=0.5))
     r = run_episode("test", easy(), agent, "tools", GRASPS["tomato_soup_can"], EpisodeConfig(time_cap=0.5))
-    assert agent.spent > COST_MODEL.predictor_call + COST_MODEL.ik_solve  # the predictions, IK and plan
-    first = r.iterations[0]
-    assert first.charged == pytest.approx(plain.iterations[0].charged + agent.spent, rel=0.2)
+    assert agent.spent[0] > COST_MODEL.predictor_call + COST_MODEL.ik_solve  # the predictions, IK and plan
+    first, base = r.iterations[0], plain.iterations[0]
+    # The pipeline's own plan costs a random amount here (OMPL is seeded per trial by the runner,
+    # not in this process): what the first iteration charged besides it is the agent's tools more.
+    assert first.charged - first.plan_time == pytest.approx(base.charged - base.plan_time + agent.spent[0], rel=1e-9)
     assert r.trial.t_prediction > plain.trial.t_prediction * (r.trial.iterations / plain.trial.iterations)
 
 
