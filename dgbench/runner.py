@@ -70,8 +70,6 @@ class _Worker:
         from .pipeline.episode import EpisodeConfig
         from .suites import load_setup
 
-        from .numerics import fingerprint
-
         if spec.numerics and fingerprint() != spec.numerics:
             raise RuntimeError(f"this worker's numerics ({fingerprint()}) are not the run's ({spec.numerics})")
         self.spec = spec
