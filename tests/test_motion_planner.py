@@ -74,6 +74,22 @@ def test_scene_counts_checks_and_reuses_bodies(scene):
     assert not scene.is_valid(FREE + [0, 0, 0, 0, 0, 3.5])  # outside the joint limits
 
 
+def test_joint_limits_bound_every_joint_on_both_sides(scene):
+    """[-pi, pi] on every joint, the limit itself inside: the pan and the last wrist joint
+    turn the arm without moving a link against another, so at their limits it stays free."""
+    scene.set_obstacles([])
+    for j in range(6):
+        for side in (-1.0, 1.0):
+            q = FREE.copy()
+            q[j] = side * math.pi
+            if j in (0, 5):
+                assert scene.is_valid(q), (j, side)
+                assert scene.first_invalid([q]) is None, (j, side)
+            q[j] = side * np.nextafter(math.pi, 4.0)
+            assert not scene.is_valid(q), (j, side)
+            assert scene.first_invalid([FREE, q]) == 1, (j, side)
+
+
 def test_scene_compacts_leaked_memory(scene, monkeypatch):
     monkeypatch.setattr(ps, "COMPACT_AFTER", 3)
     scene.set_obstacles(FIVE_BOXES[:2])
@@ -94,6 +110,20 @@ def test_scene_refuses_a_used_client():
 
 
 # ----------------------------------------------------------------------------- edges
+
+
+def test_edge_configurations_are_numpys_bit_for_bit():
+    """The compiled edge is numpy's a + (b - a) * (k / n) in the same bits (no fused
+    multiply-add), so plans and rows do not depend on which computed it."""
+    rng = np.random.default_rng(7)
+    for _ in range(2000):
+        a = rng.uniform(-math.pi, math.pi, 6)
+        b = a + rng.normal(0.0, 10 ** rng.uniform(-4, 0.5), 6)
+        n = max(1, math.ceil(float(np.abs(b - a).max()) / mp.RESOLUTION))
+        want = a + (b - a) * (np.arange(1, n + 1, dtype=float)[:, None] / n)
+        want[-1] = b
+        got = mp.edge_configurations(a, b)
+        assert got.shape == want.shape and got.tobytes() == want.tobytes()
 
 
 def test_edge_configurations_resolution():

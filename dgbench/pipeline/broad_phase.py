@@ -796,6 +796,11 @@ class BroadPhase:
         and PyBullet), compiled: certificates that agree with PyBullet's answer."""
         return sphere_kernel.classify(q, *self._args)
 
+    def classify_within(self, q: np.ndarray, limits: np.ndarray) -> int:
+        """:meth:`classify` for q (6,) inside the joint limits (-limits, limits), else
+        ``COLLIDING``; one compiled call."""
+        return sphere_kernel.classify_within(q, limits, *self._args)
+
     def classify_run(self, qs: np.ndarray, start: int, stop: int, limits: np.ndarray) -> tuple[int, int]:
         """The first of the rows qs[start:stop] that is not certified free (outside the joint
         limits counts as colliding) and its verdict, or (stop, FREE); one compiled call."""

@@ -38,6 +38,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
@@ -133,12 +134,26 @@ def ompl_seeded() -> int | None:
 
 def edge_configurations(a, b, resolution: float = RESOLUTION) -> np.ndarray:
     """Configurations checked on the edge a -> b: ``a + (b - a) k / n``, k = 1..n, in order."""
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
-    n = max(1, math.ceil(float(np.abs(b - a).max()) / resolution))
-    k = np.arange(1, n + 1, dtype=float)[:, None] / n
-    out = a + (b - a) * k
-    out[-1] = b  # exact end point
+    a = np.asarray(a, dtype=float).reshape(6)
+    b = np.asarray(b, dtype=float).reshape(6)
+    return _edge_configurations(a, b, float(resolution))
+
+
+@njit(cache=True, nogil=True)
+def _edge_configurations(a, b, resolution):
+    # Compiled (the planner's most frequent call, ~15 us in numpy): numpy's own operations
+    # in its order, a + (b - a) * (k / n), rounded alike (no fused multiply-add), so the
+    # same bits; the end point exact.
+    d = 0.0
+    for j in range(6):
+        d = max(d, abs(b[j] - a[j]))
+    n = max(1, math.ceil(d / resolution))
+    out = np.empty((n, 6))
+    for i in range(n - 1):
+        k = (i + 1.0) / n
+        for j in range(6):
+            out[i, j] = a[j] + (b[j] - a[j]) * k
+    out[n - 1] = b
     return out
 
 

@@ -47,6 +47,9 @@ from .sphere_kernel import FREE, UNDECIDED
 # leaked memory: 2000 bodies are about 7 MB; a rebuild costs about 40 ms.
 COMPACT_AFTER = 2000
 
+# The compiled limit tests take the joint limits as (-upper, upper).
+assert np.array_equal(JOINT_LOWER, -JOINT_UPPER), "the joint limits are no longer symmetric"
+
 
 @dataclass(frozen=True)
 class ObstacleUpdate:
@@ -195,10 +198,8 @@ class PlanningScene:
         Collision free: no contact with the obstacles, no self collision, nothing below z = 0.
         """
         self.checks += 1
-        q = np.asarray(q, dtype=float)
-        if (q < JOINT_LOWER).any() or (q > JOINT_UPPER).any():
-            return False
-        verdict = self.broad_phase.classify(q)
+        q = np.asarray(q, dtype=float).reshape(6)
+        verdict = self.broad_phase.classify_within(q, JOINT_UPPER)  # outside the limits: COLLIDING
         if verdict != UNDECIDED:
             return verdict == FREE
         robot, bodies = self.robot, self._synced_bodies()

@@ -645,6 +645,16 @@ def classify(q, floats, ints, obs_h, obs_half, kinds):
 
 
 @njit(cache=True, nogil=True)
+def classify_within(q, limits, floats, ints, obs_h, obs_half, kinds):
+    """:func:`classify` for q (6,) inside the joint limits (-limits, limits), else COLLIDING
+    (invalid): the planning scene's whole usual case in one compiled call."""
+    for j in range(6):
+        if q[j] < -limits[j] or q[j] > limits[j]:
+            return COLLIDING
+    return classify(q, floats, ints, obs_h, obs_half, kinds)
+
+
+@njit(cache=True, nogil=True)
 def classify_run(qs, start, stop, limits, floats, ints, obs_h, obs_half, kinds):
     """:func:`classify` for the rows qs[start:stop] in order, up to the first one not FREE.
 
