@@ -200,10 +200,10 @@ def _box_beyond_support(F, r0, M, b, hx, hy, hz, d0, d1, dirs, support, gap, B):
 
 
 @njit(cache=True, nogil=True)
-def _affine_min(W, mask, out):
+def _affine_min(W, mask, out, idx, E, G, r, mu):
     """The point of the affine hull of the simplex points W[i] (i in mask, a bit set) nearest
-    the origin, into out (3,), when its barycentric weights are all positive; else False."""
-    idx = np.empty(4, dtype=np.int64)
+    the origin, into out (3,), when its barycentric weights are all positive; else False.
+    idx (4,) int, E, G (3, 3), r, mu (3,): scratch, of which only what this call writes is read."""
     s = 0
     for i in range(4):
         if mask & (1 << i):
@@ -215,17 +215,13 @@ def _affine_min(W, mask, out):
             out[j] = W[y0, j]
         return True
     # weights of the points after the first: mu solves (E^T E) mu = -E^T y0, E = (y_i - y0)
-    E = np.empty((3, 3))
     for c in range(s - 1):
         for j in range(3):
             E[c, j] = W[idx[c + 1], j] - W[y0, j]
-    G = np.zeros((3, 3))
-    r = np.zeros(3)
     for a in range(s - 1):
         r[a] = -(E[a, 0] * W[y0, 0] + E[a, 1] * W[y0, 1] + E[a, 2] * W[y0, 2])
         for b in range(s - 1):
             G[a, b] = E[a, 0] * E[b, 0] + E[a, 1] * E[b, 1] + E[a, 2] * E[b, 2]
-    mu = np.zeros(3)
     if s == 2:
         if not G[0, 0] > 1e-30:
             return False
@@ -285,6 +281,7 @@ def _gjk(A, Bp, mode, hx, hy, hz, certify, give_up, tolerance, W):
     best = np.empty(3)
     trial = np.empty(3)
     kept = np.empty((4, 3))
+    idx, E, G, r, mu = np.empty(4, dtype=np.int64), np.empty((3, 3)), np.empty((3, 3)), np.empty(3), np.empty(3)
     for _ in range(64):
         vv = vx * vx + vy * vy + vz * vz
         upper = math.sqrt(vv)
@@ -324,7 +321,7 @@ def _gjk(A, Bp, mode, hx, hy, hz, certify, give_up, tolerance, W):
         # the simplex's point nearest the origin, over all its faces; keep that face
         bestn, bestmask = 1e300, 0
         for mask in range(1, 1 << k):
-            if _affine_min(W, mask, trial):
+            if _affine_min(W, mask, trial, idx, E, G, r, mu):
                 d = trial[0] * trial[0] + trial[1] * trial[1] + trial[2] * trial[2]
                 if d < bestn:
                     bestn, bestmask = d, mask
