@@ -606,14 +606,13 @@ class BroadPhase:
         self._k_obs_ground = self._ground_mask.copy()
         self._k_link_frame = self.link_frame.astype(np.int64)
         hulls = [_hull_data(np.ascontiguousarray(s.carried_vertices(), dtype=float).tobytes()) for s in shapes]
-        facets, points, dirs, n_faces, support = zip(*hulls)
+        facets, points, dirs, _, support = zip(*hulls)  # the face count is not read
         self._k_fstart = np.cumsum([0] + [len(f) for f in facets]).astype(np.int64)
         self._k_facets = np.ascontiguousarray(np.concatenate(facets))
         self._k_vstart = np.cumsum([0] + [len(v) for v in points]).astype(np.int64)
         self._k_verts = np.ascontiguousarray(np.concatenate(points))
         self._k_dstart = np.cumsum([0] + [len(d) for d in dirs]).astype(np.int64)
         self._k_dirs = np.ascontiguousarray(np.concatenate(dirs))
-        self._k_nfaces = np.array(n_faces, dtype=np.int64)
         self._k_support = np.concatenate(support)
         self._k_sphere_link = self.link.astype(np.int64)
         self._k_table_frames = np.array(sorted(self._tables), dtype=np.int64)
@@ -638,7 +637,7 @@ class BroadPhase:
             k=sphere_kernel.CONSTANTS, centre=self._k_centre, frame=self._k_frame, obs=self._k_obs,
             obs_link=self._k_obs_link, obs_ground=self._k_obs_ground, obs_r2=self._obs_r2, link_frame=self._k_link_frame,
             vstart=self._k_vstart, verts=self._k_verts, dstart=self._k_dstart, dirs=self._k_dirs,
-            support=self._k_support, nfaces=self._k_nfaces, sphere_link=self._k_sphere_link, fstart=self._k_fstart,
+            support=self._k_support, sphere_link=self._k_sphere_link, fstart=self._k_fstart,
             facets=self._k_facets, self_a=self._self_a, self_b=self._self_b, self_r2=self._self_r2,
             pair_plane=self._k_pair_plane, table_frames=self._k_table_frames, tables=self._k_tables,
             above_base=self._above_base, forearm_top=self._k_forearm_top, wrist_z=self._k_wrist_z,

@@ -343,7 +343,7 @@ def _gjk(A, Bp, mode, hx, hy, hz, certify, give_up, tolerance, W):
 
 
 @njit(cache=True, nogil=True)
-def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_half, kinds, link_frame, vstart, verts, dstart, dirs, support, nfaces, sphere_link, fstart, facets,
+def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_half, kinds, link_frame, vstart, verts, dstart, dirs, support, sphere_link, fstart, facets,
              self_a, self_b, self_r2, pair_plane, table_frames, tables, above_base, forearm_top, wrist_z,
              wrist_table, wrist_tables, top_margin, gap, depth, ground_tolerance, self_contact_gap, contact_frames, mesh_link,
              contact_gap, core, hull_gap, hull_self_gap, bound_centre, bound_r2):
@@ -357,8 +357,8 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
     half extents, kinds (O,) 0 box, 1 cylinder, 2 trapezoid prism (its bounding box);
     link_frame (L,), vstart (L + 1,), verts (V, 3): each link's collision vertices in its
     carrier frame, and dstart (L + 1,), dirs (D, 3), support (D,): unit directions in that
-    frame with the hull's support value (largest vertex coordinate) along each, the first
-    nfaces (L,) of them face normals; sphere_link (S,): each sphere's link; fstart (L + 1,),
+    frame with the hull's support value (largest vertex coordinate) along each; sphere_link
+    (S,): each sphere's link; fstart (L + 1,),
     facets (G, 4): each hull's faces (unit outward normal n, offset d: inside n.x + d <= 0); self sphere pairs (self_a, self_b, self_r2) and their forearm planes
     (pair_plane); the support tables of the upper arm, forearm and wrist_1 (table_frames (T,),
     tables (T, m): each must put its frame above ``above_base``), of the forearm's top in
@@ -571,10 +571,19 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
 # array's (offset, rows, columns). Unpacked, they are views of the same values: same verdicts.
 FLOATS = ("k", "centre", "obs_r2", "verts", "dirs", "support", "facets", "self_r2", "tables", "forearm_top",
           "wrist_z", "wrist_tables", "scalars", "bound_centre", "bound_r2")
-INTS = ("frame", "obs", "obs_link", "obs_ground", "link_frame", "vstart", "dstart", "nfaces", "sphere_link", "fstart",
+INTS = ("frame", "obs", "obs_link", "obs_ground", "link_frame", "vstart", "dstart", "sphere_link", "fstart",
         "self_a", "self_b", "pair_plane", "table_frames", "wrist_table", "mesh_link")
 SCALARS = ("above_base", "top_margin", "gap", "depth", "ground_tolerance", "self_contact_gap", "contact_frames", "contact_gap", "core",
            "hull_gap", "hull_self_gap")
+# Each array's row in the packed index (the integer arrays' rows follow the float arrays'),
+# and each number's place among the scalars; numba reads these module ints as constants.
+# The unpacking fails at import when a name list gains or loses a member.
+(_K, _CENTRE, _OBS_R2, _VERTS, _DIRS, _SUPPORT, _FACETS, _SELF_R2, _TABLES, _FOREARM_TOP, _WRIST_Z, _WRIST_TABLES,
+ _SCALARS, _BOUND_CENTRE, _BOUND_R2) = range(len(FLOATS))
+(_FRAME, _OBS, _OBS_LINK, _OBS_GROUND, _LINK_FRAME, _VSTART, _DSTART, _SPHERE_LINK, _FSTART, _SELF_A, _SELF_B,
+ _PAIR_PLANE, _TABLE_FRAMES, _WRIST_TABLE, _MESH_LINK) = range(len(FLOATS), len(FLOATS) + len(INTS))
+(_ABOVE_BASE, _TOP_MARGIN, _GAP, _DEPTH, _GROUND_TOLERANCE, _SELF_CONTACT_GAP, _CONTACT_FRAMES, _CONTACT_GAP, _CORE,
+ _HULL_GAP, _HULL_SELF_GAP) = range(len(SCALARS))
 
 
 def pack(**arrays) -> tuple[np.ndarray, np.ndarray]:
@@ -628,17 +637,20 @@ def _table(buf, ints, i):
 @njit(cache=True, nogil=True)
 def classify(q, floats, ints, obs_h, obs_half, kinds):
     """:func:`_classify` for q (6,), the robot packed by :func:`pack` and the obstacles."""
-    j = len(FLOATS)  # the integer arrays' index rows follow the float arrays'
-    s = _rows(floats, ints, 12)
-    return _classify(q, _rows(floats, ints, 0), _table(floats, ints, 1), _rows(ints, ints, j), _rows(ints, ints, j + 1),
-                     _rows(ints, ints, j + 2), _rows(ints, ints, j + 3), _rows(floats, ints, 2), obs_h, obs_half, kinds,
-                     _rows(ints, ints, j + 4), _rows(ints, ints, j + 5), _table(floats, ints, 3), _rows(ints, ints, j + 6),
-                     _table(floats, ints, 4), _rows(floats, ints, 5), _rows(ints, ints, j + 7), _rows(ints, ints, j + 8),
-                     _rows(ints, ints, j + 9), _table(floats, ints, 6), _rows(ints, ints, j + 10), _rows(ints, ints, j + 11),
-                     _rows(floats, ints, 7), _rows(ints, ints, j + 12), _rows(ints, ints, j + 13), _table(floats, ints, 8),
-                     s[0], _rows(floats, ints, 9), _rows(floats, ints, 10), _rows(ints, ints, j + 14),
-                     _table(floats, ints, 11), s[1], s[2], s[3], s[4], s[5], int(s[6]), _rows(ints, ints, j + 15), s[7], s[8], s[9], s[10],
-                     _table(floats, ints, 13), _rows(floats, ints, 14))
+    s = _rows(floats, ints, _SCALARS)
+    return _classify(q, _rows(floats, ints, _K), _table(floats, ints, _CENTRE), _rows(ints, ints, _FRAME),
+                     _rows(ints, ints, _OBS), _rows(ints, ints, _OBS_LINK), _rows(ints, ints, _OBS_GROUND),
+                     _rows(floats, ints, _OBS_R2), obs_h, obs_half, kinds, _rows(ints, ints, _LINK_FRAME),
+                     _rows(ints, ints, _VSTART), _table(floats, ints, _VERTS), _rows(ints, ints, _DSTART),
+                     _table(floats, ints, _DIRS), _rows(floats, ints, _SUPPORT), _rows(ints, ints, _SPHERE_LINK),
+                     _rows(ints, ints, _FSTART), _table(floats, ints, _FACETS), _rows(ints, ints, _SELF_A),
+                     _rows(ints, ints, _SELF_B), _rows(floats, ints, _SELF_R2), _rows(ints, ints, _PAIR_PLANE),
+                     _rows(ints, ints, _TABLE_FRAMES), _table(floats, ints, _TABLES), s[_ABOVE_BASE],
+                     _rows(floats, ints, _FOREARM_TOP), _rows(floats, ints, _WRIST_Z), _rows(ints, ints, _WRIST_TABLE),
+                     _table(floats, ints, _WRIST_TABLES), s[_TOP_MARGIN], s[_GAP], s[_DEPTH], s[_GROUND_TOLERANCE],
+                     s[_SELF_CONTACT_GAP], int(s[_CONTACT_FRAMES]), _rows(ints, ints, _MESH_LINK), s[_CONTACT_GAP],
+                     s[_CORE], s[_HULL_GAP], s[_HULL_SELF_GAP], _table(floats, ints, _BOUND_CENTRE),
+                     _rows(floats, ints, _BOUND_R2))
 
 
 @njit(cache=True, nogil=True)
