@@ -2,13 +2,15 @@
 
 Records every configuration the planning scene hands the compiled kernel
 (``sphere_kernel.classify``, via ``BroadPhase.classify_within`` and ``classify_run``) during
-real episodes (the first ``--trials`` trials of ``--setup`` with ``--agent``, forked and seeded
-as the runner's), with the kernel arguments of its scene, then replays them through the
+real episodes (the first ``--trials`` trials of ``--setup`` with ``--agent``, forked and seeded like
+the runner's), with the kernel arguments of its scene, then replays them through the
 kernel alone: CPU time per call (process time, best of ``--repeat``, since the machine is
 shared) and NRT allocations per call. ``--baseline REF`` replays the same calls through the
 kernel of git revision REF (a temporary worktree, a subprocess) in alternation with this
 tree's, and reports the ratio and the calls whose verdicts differ (there must be none: the
-kernel's answers are the planning scene's, so they decide the rows).
+kernel's answers are the planning scene's, so they decide the rows). The calls carry the
+kernel's packed arguments, so REF must pack them alike (001e8c9 or later); another packing
+is refused.
 
     python benchmarks/kernel.py --agent online_ik --trials 1 --baseline HEAD~1
 """
@@ -44,18 +46,29 @@ def record(setup: str, agent_name: str, n_trials: int, path: Path) -> int:
     groups: list = []
     for trial in load_setup(setup).trials[:n_trials]:
         r, w = os.pipe()
-        if os.fork() == 0:  # the child: record, send, leave
-            os.close(r)
-            calls = _recording()
-            seed_ompl(derive_seed(trial.seed, "planner"))
-            run_episode(setup, trial, agent, spec.label, grasps[trial.object], prebuilt=prebuilt)
-            with os.fdopen(w, "wb") as f:
-                pickle.dump(_grouped(calls), f)
-            os._exit(0)
+        if os.fork() == 0:  # the child: record, send, leave (never back into the parent's code)
+            code = 1
+            try:
+                os.close(r)
+                calls = _recording()
+                seed_ompl(derive_seed(trial.seed, "planner"))
+                run_episode(setup, trial, agent, spec.label, grasps[trial.object], prebuilt=prebuilt)
+                with os.fdopen(w, "wb") as f:
+                    pickle.dump(_grouped(calls), f)
+                code = 0
+            except BaseException:  # noqa: BLE001  (report, then leave)
+                import traceback
+
+                traceback.print_exc()
+            finally:
+                os._exit(code)
         os.close(w)
         with os.fdopen(r, "rb") as f:
-            groups += pickle.load(f)
-        os.wait()
+            data = f.read()
+        _, status = os.waitpid(-1, 0)
+        if status or not data:
+            raise SystemExit(f"the episode of trial {trial.trial_id} failed while recording (see above)")
+        groups += pickle.loads(data)
     from dgbench.pipeline import sphere_kernel as sk
 
     with open(path, "wb") as f:
@@ -66,6 +79,7 @@ def record(setup: str, agent_name: str, n_trials: int, path: Path) -> int:
 def _recording() -> list:
     """Wrap the broad phase's compiled entry points so that they log (q, args) as they answer."""
     from dgbench.pipeline import broad_phase
+    from dgbench.pipeline.sphere_kernel import FREE
 
     calls: list = []
     bp = broad_phase.BroadPhase
@@ -79,7 +93,7 @@ def _recording() -> list:
 
     def classify_run(self, qs, start, stop, limits):
         j, v = run(self, qs, start, stop, limits)
-        calls.extend((qs[i].copy(), self._args, 1) for i in range(start, j))  # FREE up to j
+        calls.extend((qs[i].copy(), self._args, FREE) for i in range(start, j))
         if j < stop and (abs(qs[j]) <= limits).all():
             calls.append((qs[j].copy(), self._args, v))
         return j, v
@@ -135,14 +149,13 @@ def replay(path: Path, repeat: int, verdicts_out: Path) -> dict:
             "verdicts": {str(v): int((verdicts == v).sum()) for v in (sk.FREE, sk.COLLIDING, sk.UNDECIDED)}}
 
 
-def _replay_in(tree: Path | None, calls: Path, repeat: int, verdicts: Path) -> dict:
-    """:func:`replay` in a fresh interpreter on `tree`'s dgbench (None: this tree's)."""
-    env = dict(os.environ)
-    if tree is not None:
-        env["PYTHONPATH"] = str(tree)
+def _replay_in(tree: Path, calls: Path, repeat: int, verdicts: Path) -> dict:
+    """:func:`replay` in a fresh interpreter on `tree`'s dgbench."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (str(tree), os.environ.get("PYTHONPATH")) if p))
     out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--replay", str(calls), "--repeat", str(repeat),
-                          "--verdicts", str(verdicts)], check=True, capture_output=True, text=True, env=env,
-                         cwd=tree or Path(__file__).resolve().parents[1])
+                          "--verdicts", str(verdicts)], capture_output=True, text=True, env=env, cwd=tree)
+    if out.returncode:
+        raise SystemExit(f"the replay on {tree} failed:\n{out.stderr.strip()}")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -180,7 +193,7 @@ def main() -> None:
             runs[f"baseline ({args.baseline})"] = []
         for _ in range(args.rounds):
             for name in runs:
-                which = None if name == "this tree" else tree
+                which = repo if name == "this tree" else tree
                 runs[name].append(_replay_in(which, calls, args.repeat, tmp / f"{len(runs[name])}-{name[:4]}.npy"))
         report = {"command": " ".join(sys.argv), "calls": n}
         for name, rs in runs.items():
@@ -199,6 +212,7 @@ def main() -> None:
     finally:
         if tree is not None:
             subprocess.run(["git", "-C", str(repo), "worktree", "remove", "--force", str(tree)], capture_output=True)
+            subprocess.run(["git", "-C", str(repo), "worktree", "prune"], capture_output=True)
         shutil.rmtree(tmp, ignore_errors=True)
 
 

@@ -126,6 +126,17 @@ def test_edge_configurations_are_numpys_bit_for_bit():
         assert got.shape == want.shape and got.tobytes() == want.tobytes()
 
 
+def test_edges_and_checks_refuse_what_is_not_a_configuration(scene):
+    with pytest.raises(ValueError, match="not finite"):
+        mp.edge_configurations(np.zeros(6), np.array([0.0, 0.0, np.nan, 0.0, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="not finite"):
+        mp.edge_configurations(np.zeros(6), np.full(6, np.inf))
+    with pytest.raises(ValueError, match="shape"):
+        mp.edge_configurations(np.zeros((1, 6)), np.zeros(6))
+    with pytest.raises(ValueError, match="shape"):
+        scene.is_valid(np.zeros((1, 6)))
+
+
 def test_edge_configurations_resolution():
     a = np.zeros(6)
     b = np.array([0.26, -0.1, 0.0, 0.0, 0.0, 0.01])

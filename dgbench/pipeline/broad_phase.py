@@ -796,7 +796,7 @@ class BroadPhase:
         return sphere_kernel.classify(q, *self._args)
 
     def classify_within(self, q: np.ndarray, limits: np.ndarray) -> int:
-        """:meth:`classify` for q (6,) inside the joint limits (-limits, limits), else
+        """:meth:`classify` for q (6,) inside the joint limits [-limits, limits], else
         ``COLLIDING``; one compiled call."""
         return sphere_kernel.classify_within(q, limits, *self._args)
 

@@ -134,8 +134,10 @@ def ompl_seeded() -> int | None:
 
 def edge_configurations(a, b, resolution: float = RESOLUTION) -> np.ndarray:
     """Configurations checked on the edge a -> b: ``a + (b - a) k / n``, k = 1..n, in order."""
-    a = np.asarray(a, dtype=float).reshape(6)
-    b = np.asarray(b, dtype=float).reshape(6)
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    if a.shape != (6,) or b.shape != (6,):
+        raise ValueError(f"an edge joins two configurations of shape (6,), got {a.shape} and {b.shape}")
     return _edge_configurations(a, b, float(resolution))
 
 
@@ -146,7 +148,10 @@ def _edge_configurations(a, b, resolution):
     # same bits; the end point exact.
     d = 0.0
     for j in range(6):
-        d = max(d, abs(b[j] - a[j]))
+        step = abs(b[j] - a[j])
+        if not math.isfinite(step):  # numpy's max would be nan or inf, and ceil would raise
+            raise ValueError("an edge end point is not finite")
+        d = max(d, step)
     n = max(1, math.ceil(d / resolution))
     out = np.empty((n, 6))
     for i in range(n - 1):

@@ -47,8 +47,9 @@ from .sphere_kernel import FREE, UNDECIDED
 # leaked memory: 2000 bodies are about 7 MB; a rebuild costs about 40 ms.
 COMPACT_AFTER = 2000
 
-# The compiled limit tests take the joint limits as (-upper, upper).
-assert np.array_equal(JOINT_LOWER, -JOINT_UPPER), "the joint limits are no longer symmetric"
+# The compiled limit tests take the joint limits as [-upper, upper].
+if not np.array_equal(JOINT_LOWER, -JOINT_UPPER):
+    raise ImportError("the joint limits are no longer symmetric: the compiled limit tests assume [-upper, upper]")
 
 
 @dataclass(frozen=True)
@@ -198,7 +199,9 @@ class PlanningScene:
         Collision free: no contact with the obstacles, no self collision, nothing below z = 0.
         """
         self.checks += 1
-        q = np.asarray(q, dtype=float).reshape(6)
+        q = np.asarray(q, dtype=float)
+        if q.shape != (6,):
+            raise ValueError(f"a configuration has shape (6,), got {q.shape}")
         verdict = self.broad_phase.classify_within(q, JOINT_UPPER)  # outside the limits: COLLIDING
         if verdict != UNDECIDED:
             return verdict == FREE

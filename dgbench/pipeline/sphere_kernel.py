@@ -358,8 +358,7 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
     link_frame (L,), vstart (L + 1,), verts (V, 3): each link's collision vertices in its
     carrier frame, and dstart (L + 1,), dirs (D, 3), support (D,): unit directions in that
     frame with the hull's support value (largest vertex coordinate) along each; sphere_link
-    (S,): each sphere's link; fstart (L + 1,),
-    facets (G, 4): each hull's faces (unit outward normal n, offset d: inside n.x + d <= 0); self sphere pairs (self_a, self_b, self_r2) and their forearm planes
+    (S,): each sphere's link; fstart (L + 1,), facets (G, 4): each hull's faces (unit outward normal n, offset d: inside n.x + d <= 0); self sphere pairs (self_a, self_b, self_r2) and their forearm planes
     (pair_plane); the support tables of the upper arm, forearm and wrist_1 (table_frames (T,),
     tables (T, m): each must put its frame above ``above_base``), of the forearm's top in
     wrist_1 (forearm_top (m,), plus ``top_margin``) and of the wrist frames' bottoms (wrist_z
@@ -577,13 +576,26 @@ SCALARS = ("above_base", "top_margin", "gap", "depth", "ground_tolerance", "self
            "hull_gap", "hull_self_gap")
 # Each array's row in the packed index (the integer arrays' rows follow the float arrays'),
 # and each number's place among the scalars; numba reads these module ints as constants.
-# The unpacking fails at import when a name list gains or loses a member.
+# Each is named "_" + its name in upper case; _check_rows below holds them to the name lists.
 (_K, _CENTRE, _OBS_R2, _VERTS, _DIRS, _SUPPORT, _FACETS, _SELF_R2, _TABLES, _FOREARM_TOP, _WRIST_Z, _WRIST_TABLES,
  _SCALARS, _BOUND_CENTRE, _BOUND_R2) = range(len(FLOATS))
 (_FRAME, _OBS, _OBS_LINK, _OBS_GROUND, _LINK_FRAME, _VSTART, _DSTART, _SPHERE_LINK, _FSTART, _SELF_A, _SELF_B,
  _PAIR_PLANE, _TABLE_FRAMES, _WRIST_TABLE, _MESH_LINK) = range(len(FLOATS), len(FLOATS) + len(INTS))
 (_ABOVE_BASE, _TOP_MARGIN, _GAP, _DEPTH, _GROUND_TOLERANCE, _SELF_CONTACT_GAP, _CONTACT_FRAMES, _CONTACT_GAP, _CORE,
  _HULL_GAP, _HULL_SELF_GAP) = range(len(SCALARS))
+
+
+def _check_rows() -> None:
+    """At import: every name of the lists has its constant, at its place (a list reordered,
+    grown or shrunk without its constants would unpack the wrong arrays)."""
+    here = globals()
+    for names, base in ((FLOATS, 0), (INTS, len(FLOATS)), (SCALARS, 0)):
+        for i, name in enumerate(names):
+            if here.get("_" + name.upper()) != base + i:
+                raise ImportError(f"sphere_kernel: _{name.upper()} is not {base + i}, the place of {name!r} in its list")
+
+
+_check_rows()
 
 
 def pack(**arrays) -> tuple[np.ndarray, np.ndarray]:
@@ -655,7 +667,7 @@ def classify(q, floats, ints, obs_h, obs_half, kinds):
 
 @njit(cache=True, nogil=True)
 def classify_within(q, limits, floats, ints, obs_h, obs_half, kinds):
-    """:func:`classify` for q (6,) inside the joint limits (-limits, limits), else COLLIDING
+    """:func:`classify` for q (6,) inside the joint limits [-limits, limits], else COLLIDING
     (invalid): the planning scene's whole usual case in one compiled call."""
     for j in range(6):
         if q[j] < -limits[j] or q[j] > limits[j]:
@@ -668,7 +680,7 @@ def classify_run(qs, start, stop, limits, floats, ints, obs_h, obs_half, kinds):
     """:func:`classify` for the rows qs[start:stop] in order, up to the first one not FREE.
 
     Returns (index, verdict): the first row not certified free and its verdict (a row
-    outside the joint limits (-limits, limits) is COLLIDING, i.e. invalid), or (stop, FREE).
+    outside the joint limits [-limits, limits] is COLLIDING, i.e. invalid), or (stop, FREE).
     One call for a whole edge: the per-call overhead is paid once.
     """
     for i in range(start, stop):
