@@ -1,7 +1,7 @@
 """UR5 forward and closed-form inverse kinematics in the frames of the generated URDF.
 
-Pure numpy, so that planners and agents' tools can use it without a simulator. Poses are
-in the URDF's frames (example-robot-data ``ur5_joint_limited_robot.urdf``), which are not
+numpy, and numba for the closed-form IK: planners and agents' tools use it without a
+simulator. Poses are in the URDF's frames (example-robot-data ``ur5_joint_limited_robot.urdf``), which are not
 the textbook DH frames: ``base_link`` (the world at the robot's base, z up; at q = 0 the
 arm stretches horizontally along +x) is the UR controller's / DH base frame turned by pi
 about z, and the joint zeros differ from the DH ones by the URDF's fixed rotations
@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 # Joint origins (xyz, rpy) and axes of the six revolute joints, copied from the URDF
 # (tests check them against the file). Naming as the textbook: d1 = shoulder height,
@@ -200,21 +201,8 @@ def ik_tool0(T, q_ref=None) -> np.ndarray:
         return np.empty((0, 6))
     alpha = math.asin(min(1.0, D4 / r))
     # branch 0: phi - alpha, branch 1: phi - pi + alpha
-    q1 = math.atan2(pw[1], pw[0]) - alpha + _SHOULDER * (2 * alpha - math.pi)
-    c1, s1 = np.cos(q1), np.sin(q1)
-
-    # Rows of Rz(-q1) @ R: the target seen from the shoulder frame. There tool0's z axis is
-    # (-s5 cos(beta), c5, s5 sin(beta)) and the shoulder y axis in tool0 coordinates
-    # (the middle row) is (c6 s5, -s6 s5, c5).
-    ry0 = c1 * R[1, 0] - s1 * R[0, 0]
-    ry1 = c1 * R[1, 1] - s1 * R[0, 1]
-    ry2 = c1 * R[1, 2] - s1 * R[0, 2]
-    rx2 = c1 * R[0, 2] + s1 * R[1, 2]
-    q5 = _WRIST * np.arccos(np.minimum(np.maximum(ry2, -1.0), 1.0))
-    q6 = np.arctan2(-_WRIST * ry1, _WRIST * ry0)
-    beta = np.arctan2(_WRIST * R[2, 2], -_WRIST * rx2)
-    s5 = np.sin(q5)
-    singular = bool((np.abs(s5) < 1e-9).any())
+    w, singular = _ik_wrist(R, math.atan2(pw[1], pw[0]) - alpha, 2 * alpha - math.pi, _SHOULDER, _WRIST)
+    q1, c1, s1, ry2, q5, q6, beta, s5 = w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7]
     if singular:  # q5 = 0 or pi: only beta +- q6 is determined; fix q6
         q6_fixed = 0.0 if q_ref is None else float(np.asarray(q_ref)[5])
         rx0 = c1 * R[0, 0] + s1 * R[1, 0]
@@ -225,22 +213,14 @@ def ik_tool0(T, q_ref=None) -> np.ndarray:
         q6 = np.where(at, q6_fixed, q6)
         beta = np.where(at, b, beta)
 
-    # Planar 2-link (a2, a3) to wrist_1's origin, in the shoulder frame's x / -z plane.
-    px = c1 * pw[0] + s1 * pw[1] - D5 * np.sin(beta)
-    pz = (D1 - pw[2]) + D5 * np.cos(beta)
-    c3 = (px * px + pz * pz - (A2 * A2 + A3 * A3)) / (2 * A2 * A3)
-    ok = np.abs(c3) <= 1.0 + 1e-10
+    q, ok, at_boundary = _ik_arm(c1, s1, pw, beta, q1, q5, q6, _ELBOW)
     if not ok.any():
         return np.empty((0, 6))
-    q3 = _ELBOW * np.arccos(np.minimum(np.maximum(c3, -1.0), 1.0))
-    q2 = np.arctan2(pz, px) - np.arctan2(A3 * np.sin(q3), A2 + A3 * np.cos(q3))
-    q = np.empty((8, 6))
-    q[:, 0], q[:, 1], q[:, 2], q[:, 3], q[:, 4], q[:, 5] = q1, q2, q3, beta - math.pi - q2 - q3, q5, q6
-    q = wrap(q[ok])
+    q = q[ok]
 
     # At the branch boundaries clipping may hide a slightly unreachable pose and branches
     # coincide: check those solutions and drop duplicates.
-    if singular or np.abs(np.abs(c3) - 1.0).min() < 1e-6 or r < D4 * (1 + 1e-6):
+    if singular or at_boundary or r < D4 * (1 + 1e-6):
         err = fk_tool0(q)
         good = (np.abs(err[:, :3, 3] - p).max(axis=-1) < _IK_POS_TOL) & (
             np.abs(err[:, :3, :3] - R).max(axis=(-2, -1)) < _IK_ROT_TOL
@@ -250,6 +230,79 @@ def ik_tool0(T, q_ref=None) -> np.ndarray:
         d = q - np.asarray(q_ref, dtype=float)
         q = q[np.argsort(np.einsum("ij,ij->i", d, d), kind="stable")]
     return q
+
+
+# The closed form's two stages for the 8 branches, compiled (the numpy version made some 40
+# small array operations, about 90 us a solve): numpy's own operations in its order, with
+# the same libm functions (numba's math.* and numpy's agree on every float64 tried), so the
+# same bits; tests/test_kinematics.py compares them with the numpy version on random poses.
+
+
+@njit(cache=True, nogil=True)
+def _clip1(x):
+    return -1.0 if x < -1.0 else (1.0 if x > 1.0 else x)  # NaN stays NaN, as np.minimum(np.maximum(x, -1), 1)
+
+
+@njit(cache=True, nogil=True)
+def _ik_wrist(R, q1_base, q1_step, shoulder, wrist):
+    """(8, 8): rows q1, cos q1, sin q1, ry2, q5, q6, beta, sin q5 per branch, and whether
+    a branch is at the wrist singularity (|sin q5| < 1e-9). Rows of
+    Rz(-q1) @ R: the target seen from the shoulder frame. There tool0's z axis is
+    (-s5 cos(beta), c5, s5 sin(beta)) and the shoulder y axis in tool0 coordinates (the
+    middle row) is (c6 s5, -s6 s5, c5)."""
+    out = np.empty((8, 8))
+    singular = False
+    for i in range(8):
+        q1 = q1_base + shoulder[i] * q1_step
+        c1, s1 = math.cos(q1), math.sin(q1)
+        ry0 = c1 * R[1, 0] - s1 * R[0, 0]
+        ry1 = c1 * R[1, 1] - s1 * R[0, 1]
+        ry2 = c1 * R[1, 2] - s1 * R[0, 2]
+        rx2 = c1 * R[0, 2] + s1 * R[1, 2]
+        w = wrist[i]
+        q5 = w * math.acos(_clip1(ry2))
+        out[0, i], out[1, i], out[2, i], out[3, i] = q1, c1, s1, ry2
+        out[4, i] = q5
+        out[5, i] = math.atan2(-w * ry1, w * ry0)
+        out[6, i] = math.atan2(w * R[2, 2], -w * rx2)
+        out[7, i] = math.sin(q5)
+        singular = singular or abs(out[7, i]) < 1e-9
+    return out, singular
+
+
+@njit(cache=True, nogil=True)
+def _ik_arm(c1, s1, pw, beta, q1, q5, q6, elbow):
+    """The planar 2-link (a2, a3) to wrist_1's origin, in the shoulder frame's x / -z plane:
+    (8, 6) joint angles (wrapped), whether each branch reaches (|c3| <= 1 + 1e-10), and
+    whether the closest |c3| is within 1e-6 of 1 (numpy's min: NaN if any is NaN)."""
+    q = np.empty((8, 6))
+    ok = np.empty(8, dtype=np.bool_)
+    closest = math.inf
+    for i in range(8):
+        px = c1[i] * pw[0] + s1[i] * pw[1] - D5 * math.sin(beta[i])
+        pz = (D1 - pw[2]) + D5 * math.cos(beta[i])
+        c3 = (px * px + pz * pz - (A2 * A2 + A3 * A3)) / (2 * A2 * A3)
+        q3 = elbow[i] * math.acos(_clip1(c3))
+        q2 = math.atan2(pz, px) - math.atan2(A3 * math.sin(q3), A2 + A3 * math.cos(q3))
+        q[i, 0], q[i, 1], q[i, 2] = _wrap1(q1[i]), _wrap1(q2), _wrap1(q3)
+        q[i, 3], q[i, 4], q[i, 5] = _wrap1(beta[i] - math.pi - q2 - q3), _wrap1(q5[i]), _wrap1(q6[i])
+        ok[i] = abs(c3) <= 1.0 + 1e-10
+        gap = abs(abs(c3) - 1.0)
+        closest = gap if (gap != gap or gap < closest) and closest == closest else closest
+    return q, ok, closest < 1e-6
+
+
+@njit(cache=True, nogil=True)
+def _wrap1(x):
+    """:func:`wrap` of one angle, as numpy's remainder computes it (fmod, then the sign of
+    the divisor)."""
+    m = np.fmod(x + math.pi, 2 * math.pi)  # exact, as C fmod
+    if m != 0.0:
+        if m < 0.0:
+            m += 2 * math.pi
+    else:
+        m = 0.0
+    return m - math.pi
 
 
 def _unique(q: np.ndarray) -> np.ndarray:

@@ -113,3 +113,93 @@ def test_ik_unreachable_is_empty():
 def test_tcp_to_tool0_inverts_the_offset():
     q = np.array([0.1, -0.7, 0.9, -1.0, 0.3, 2.0])
     assert np.allclose(K.tcp_to_tool0(K.fk(q)), K.fk_tool0(q), atol=1e-14)
+
+
+def _numpy_ik_tool0(T, q_ref=None):
+    """The closed form as numpy computed it before it was compiled (dgbench 0.2.0 up to
+    158cc71), kept to hold the compiled one to the same bits."""
+    T = np.asarray(T, dtype=float)
+    R, p = T[:3, :3], T[:3, 3]
+    pw = p - K.D6 * R[:, 2]  # wrist_3 origin: on the axes of joints 5 and 6
+
+    # q1: the wrist centre lies in the plane d4 off the shoulder axis: r sin(phi - q1) = d4.
+    r = math.hypot(pw[0], pw[1])
+    if r < K.D4 * (1 - 1e-12):
+        return np.empty((0, 6))
+    alpha = math.asin(min(1.0, K.D4 / r))
+    # branch 0: phi - alpha, branch 1: phi - pi + alpha
+    q1 = math.atan2(pw[1], pw[0]) - alpha + K._SHOULDER * (2 * alpha - math.pi)
+    c1, s1 = np.cos(q1), np.sin(q1)
+
+    # Rows of Rz(-q1) @ R: the target seen from the shoulder frame. There tool0's z axis is
+    # (-s5 cos(beta), c5, s5 sin(beta)) and the shoulder y axis in tool0 coordinates
+    # (the middle row) is (c6 s5, -s6 s5, c5).
+    ry0 = c1 * R[1, 0] - s1 * R[0, 0]
+    ry1 = c1 * R[1, 1] - s1 * R[0, 1]
+    ry2 = c1 * R[1, 2] - s1 * R[0, 2]
+    rx2 = c1 * R[0, 2] + s1 * R[1, 2]
+    q5 = K._WRIST * np.arccos(np.minimum(np.maximum(ry2, -1.0), 1.0))
+    q6 = np.arctan2(-K._WRIST * ry1, K._WRIST * ry0)
+    beta = np.arctan2(K._WRIST * R[2, 2], -K._WRIST * rx2)
+    s5 = np.sin(q5)
+    singular = bool((np.abs(s5) < 1e-9).any())
+    if singular:  # q5 = 0 or pi: only beta +- q6 is determined; fix q6
+        q6_fixed = 0.0 if q_ref is None else float(np.asarray(q_ref)[5])
+        rx0 = c1 * R[0, 0] + s1 * R[1, 0]
+        # tool0 x in the shoulder frame: (cos(beta + q6), ., -sin(beta + q6)) at q5 = 0,
+        # (-cos(beta - q6), ., sin(beta - q6)) at q5 = pi.
+        b = np.where(ry2 > 0, np.arctan2(-R[2, 0], rx0) - q6_fixed, np.arctan2(R[2, 0], -rx0) + q6_fixed)
+        at = np.abs(s5) < 1e-9
+        q6 = np.where(at, q6_fixed, q6)
+        beta = np.where(at, b, beta)
+
+    # Planar 2-link (a2, a3) to wrist_1's origin, in the shoulder frame's x / -z plane.
+    px = c1 * pw[0] + s1 * pw[1] - K.D5 * np.sin(beta)
+    pz = (K.D1 - pw[2]) + K.D5 * np.cos(beta)
+    c3 = (px * px + pz * pz - (K.A2 * K.A2 + K.A3 * K.A3)) / (2 * K.A2 * K.A3)
+    ok = np.abs(c3) <= 1.0 + 1e-10
+    if not ok.any():
+        return np.empty((0, 6))
+    q3 = K._ELBOW * np.arccos(np.minimum(np.maximum(c3, -1.0), 1.0))
+    q2 = np.arctan2(pz, px) - np.arctan2(K.A3 * np.sin(q3), K.A2 + K.A3 * np.cos(q3))
+    q = np.empty((8, 6))
+    q[:, 0], q[:, 1], q[:, 2], q[:, 3], q[:, 4], q[:, 5] = q1, q2, q3, beta - math.pi - q2 - q3, q5, q6
+    q = K.wrap(q[ok])
+
+    # At the branch boundaries clipping may hide a slightly unreachable pose and branches
+    # coincide: check those solutions and drop duplicates.
+    if singular or np.abs(np.abs(c3) - 1.0).min() < 1e-6 or r < K.D4 * (1 + 1e-6):
+        err = K.fk_tool0(q)
+        good = (np.abs(err[:, :3, 3] - p).max(axis=-1) < K._IK_POS_TOL) & (
+            np.abs(err[:, :3, :3] - R).max(axis=(-2, -1)) < K._IK_ROT_TOL
+        )
+        q = K._unique(q[good])
+    if q_ref is not None and len(q) > 1:
+        d = q - np.asarray(q_ref, dtype=float)
+        q = q[np.argsort(np.einsum("ij,ij->i", d, d), kind="stable")]
+    return q
+
+
+
+def test_compiled_ik_gives_numpys_bits():
+    """The compiled IK is the numpy IK bit for bit (rows of episodes depend on it): generic,
+    wrist-singular, stretched and unreachable poses, with and without q_ref."""
+    rng = np.random.default_rng(11)
+    poses = []
+    for q in rng.uniform(-math.pi, math.pi, (1500, 6)):
+        poses.append((K.fk_tool0(q), q))
+        for j, v in ((4, 0.0), (4, math.pi), (2, 0.0)):  # q5 = 0 or pi, the elbow stretched
+            s = q.copy()
+            s[j] = v
+            poses.append((K.fk_tool0(s), s))
+    for _ in range(500):  # anywhere, mostly unreachable
+        T = K.fk_tool0(rng.uniform(-math.pi, math.pi, 6))
+        T[:3, 3] = rng.uniform(-1.2, 1.2, 3)
+        poses.append((T, None))
+    found = 0
+    for T, q_ref in poses:
+        for ref in (q_ref, None):
+            want, got = _numpy_ik_tool0(T, ref), K.ik_tool0(T, ref)
+            assert got.shape == want.shape and got.tobytes() == want.tobytes()
+            found += len(got) > 0
+    assert found > 6000  # the poses were mostly reachable: the comparison saw solutions
