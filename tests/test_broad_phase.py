@@ -127,7 +127,7 @@ def test_frames_match_pybullet_including_the_gripper(scene):
     for q in np.random.default_rng(1).uniform(-math.pi, math.pi, (30, 6)):
         robot.set_joints(q)
         F = bp.frames(q)[0]
-        for (frame, pose, _), link in zip(shapes, robot.collision_model.link_list):
+        for (frame, pose, _, _), link in zip(shapes, robot.collision_model.link_list):
             if link == -1:
                 continue
             s = p.getLinkState(robot.body, link, computeForwardKinematics=True, physicsClientId=scene.client)
@@ -275,3 +275,16 @@ def test_compiled_certificates_decide_most_planning_configurations(scene):
     qs = np.clip(HOME + np.random.default_rng(9).normal(0.0, 0.6, (2000, 6)), -math.pi, math.pi)
     undecided = sum(scene.broad_phase.classify(q) == UNDECIDED for q in qs)
     assert undecided / len(qs) < 0.15
+
+
+def test_mesh_links_are_pybullets_meshes(scene):
+    """The kernel's exact hull test is for the links PyBullet collides as meshes: every link
+    but the gripper's two box-shaped pads, read from PyBullet's geometry types."""
+    robot = scene.robot
+    geometry = robot.collision_geometry()
+    names = {i: n for n, i in robot.link_ids.items()}
+    boxes = [names[link] for link, (*_, mesh) in zip(robot.collision_model.link_list, geometry) if not mesh]
+    assert len(boxes) == 2 and all(n.startswith("robotiq_") for n in boxes), boxes
+    for link, (*_, vertices, mesh) in zip(robot.collision_model.link_list, geometry):
+        if not mesh:  # a box: its 8 corners and nothing else
+            assert len(np.unique(vertices, axis=0)) == 8

@@ -185,8 +185,8 @@ def export_actor(checkpoint: str | os.PathLike, out: str | os.PathLike, note: di
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     with zipfile.ZipFile(src) as z, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as w:
-        w.writestr("policy.pth", z.read("policy.pth"))
-        w.writestr(META_NAME, json.dumps(meta, indent=1))
+        for name in SHIPPED_MEMBERS:
+            w.writestr(name, json.dumps(meta, indent=1) if name == META_NAME else z.read(name))
     os.replace(tmp, out)
     return out
 

@@ -124,11 +124,13 @@ FRAMES = ("base_link", *LINK_NAMES[:6], "tool0")
 
 @dataclass(frozen=True)
 class LinkShape:
-    """One link's collision geometry: vertices, and the frame that carries them."""
+    """One link's collision geometry: vertices, the frame that carries them, and whether
+    PyBullet collides it as a mesh (else as boxes)."""
 
     frame: str  # one of FRAMES
     pose: np.ndarray  # (4, 4) pose of the vertices' frame in the carrier frame
     vertices: np.ndarray  # (n, 3) collision vertices (PyBullet's convex hull points)
+    mesh: bool  # PyBullet's geometry type, from Robot.collision_geometry
 
     def carried_vertices(self) -> np.ndarray:
         return self.vertices @ self.pose[:3, :3].T + self.pose[:3, 3]
@@ -644,8 +646,7 @@ class BroadPhase:
             wrist_table=self._k_wrist_table, wrist_tables=self._k_wrist_tables, top_margin=CERTAIN_SELF_GAP,
             gap=CERTAIN_GAP, depth=CERTAIN_DEPTH, ground_tolerance=GROUND_TOLERANCE,
             self_contact_gap=CERTAIN_SELF_CONTACT, contact_frames=FRAMES.index("tool0"),
-            # the links whose hull is a PyBullet mesh (a box shape has 8 vertices; a mesh of 8 is left out too)
-            mesh_link=[len(np.unique(s.vertices, axis=0)) != 8 for s in shapes], contact_gap=CERTAIN_CONTACT,
+            mesh_link=[s.mesh for s in shapes], contact_gap=CERTAIN_CONTACT,
             core=OBSTACLE_CORE, hull_gap=HULL_GAP, hull_self_gap=HULL_SELF_GAP,
         )
         self.set_obstacles(())

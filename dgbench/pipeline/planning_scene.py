@@ -186,7 +186,7 @@ class PlanningScene:
     def _broad_phase(self) -> BroadPhase:
         """The broad phase of the robot at the gripper's current opening, with the obstacles."""
         cm = self.robot.collision_model
-        shapes = [LinkShape(frame, pose, vertices) for frame, pose, vertices in self.robot.collision_geometry()]
+        shapes = [LinkShape(*g) for g in self.robot.collision_geometry()]
         bp = BroadPhase(shapes, cm.self_a, cm.self_b, cm.obstacle_links, cm.ground_links)
         bp.set_obstacles(self._obstacles)
         return bp

@@ -239,13 +239,15 @@ class Robot:
     def collision_model(self) -> CollisionModel:
         return self._collision
 
-    def collision_geometry(self) -> tuple[tuple[str, np.ndarray, np.ndarray], ...]:
-        """Per link of :attr:`collision_model`: (carrier frame, pose, collision vertices).
+    def collision_geometry(self) -> tuple[tuple[str, np.ndarray, np.ndarray, bool], ...]:
+        """Per link of :attr:`collision_model`: (carrier frame, pose, collision vertices, mesh).
 
         The vertices are those of the ground test (PyBullet's convex hull points, in the
         link's inertial frame); the pose (4, 4) is that frame's in the carrier's URDF frame:
         the link itself for the base and the arm, ``tool0`` for the gripper's links, rigid
         at the gripper's current opening. Read from PyBullet at the current joint state.
+        ``mesh``: whether PyBullet collides the link as a mesh (any of its shapes is one)
+        rather than as boxes, which decides the exact tests the broad phase may use for it.
         """
         client, body = self.client, self.body
         names = {i: n for n, i in self.link_ids.items()}
@@ -265,7 +267,7 @@ class Robot:
         for link in self._collision.link_list:
             carrier = "tool0" if names[link].startswith("robotiq_") else names[link]
             pose = np.linalg.inv(frame(self.link_ids[carrier], False)) @ frame(link, True)
-            out.append((carrier, pose, _collision_vertices(client, body, link)))
+            out.append((carrier, pose, _collision_vertices(client, body, link), _collision_is_mesh(client, body, link)))
         return tuple(out)
 
     def _obstacle_pairs(self, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -325,6 +327,11 @@ def _group_of(link_name: str) -> str:
     if link_name not in _GROUPS:
         raise ValueError(f"link {link_name} has a collision shape but belongs to no group")
     return link_name
+
+
+def _collision_is_mesh(client: int, body: int, link: int) -> bool:
+    """Whether any of a link's collision shapes is a PyBullet mesh (the rest are boxes)."""
+    return any(shape[2] == p.GEOM_MESH for shape in p.getCollisionShapeData(body, link, physicsClientId=client))
 
 
 def _collision_vertices(client: int, body: int, link: int) -> np.ndarray:
