@@ -266,6 +266,47 @@ def score(results_dir, against, exclude_mismatched, leaderboard, plot) -> None:
             _fail(str(e))
 
 
+
+@main.command()
+@click.argument("a", type=click.Path(path_type=Path))
+@click.argument("b", type=click.Path(path_type=Path))
+@click.option("--ignore", multiple=True, metavar="COLUMN",
+              help="A column left out (repeatable), e.g. agent when a tuning cell meets the agent that ships its pair.")
+@click.option("--iterations/--no-iterations", default=True, show_default=True,
+              help="Also compare the iteration rows, where both runs have them.")
+def diff(a, b, ignore, iterations) -> None:
+    """Compares two runs row by row on their common trials (exit 1 if any field differs).
+
+    Under the virtual clock a rerun with the same numerics reproduces every field, so this
+    checks a rerun against the committed rows: dgbench diff results/S/A.parquet mine/S/A.parquet.
+    """
+    from .results import ResultsError
+    from .rowdiff import diff_runs
+
+    try:
+        d = diff_runs(a, b, tuple(ignore), iterations)
+    except ResultsError as e:
+        _fail(str(e))
+    console.print(f"{len(d.common)} trials in common; {len(d.only_a)} only in {a}, {len(d.only_b)} only in {b}")
+    for note in d.notes:
+        err_console.print(f"[yellow]note:[/] {note}")
+    if not d.common:
+        _fail("no trial in common: nothing compared", 1)
+    for column, cells in d.trials.items():
+        t, x, y = cells[0]
+        console.print(f"[red]{column}[/]: differs in {len(cells)} trials (first: trial {t}: {x!r} vs {y!r})")
+    for t, na, nb in d.iteration_counts[:5]:
+        console.print(f"[red]iterations[/]: trial {t} has {na} rows in {a}, {nb} in {b}")
+    for column, cells in d.iterations.items():
+        t, i, x, y = cells[0]
+        console.print(f"[red]{column}[/] (iterations): differs in {len(cells)} rows (first: trial {t}, iteration {i}: {x!r} vs {y!r})")
+    what = f"{len(d.compared)} trial columns" + (f" and {d.iteration_rows:,} iteration rows" if d.iteration_rows is not None else
+                                               " (no iteration rows compared)")
+    if d.identical:
+        console.print(f"[green]identical[/]: {what}" + (f"; left out: {', '.join(ignore)}" if ignore else ""))
+    else:
+        _fail(f"the runs differ ({what} compared)", 1)
+
 # ---------------------------------------------------------------- learned components
 
 

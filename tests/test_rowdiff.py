@@ -1,0 +1,84 @@
+"""`dgbench diff`: two runs compared field by field on their common trials."""
+
+from __future__ import annotations
+
+import math
+
+from click.testing import CliRunner
+
+from dgbench.cli import main
+from dgbench.results import IterationRow, ResultStore, RunMeta, TrialRow
+from dgbench.rowdiff import diff_runs
+
+
+def _trial(tid, agent, grasp=5.0, t_ik=0.25):
+    return TrialRow(
+        setup="blocks_3_6", trial_id=tid, agent=agent, benchmark_version="v1", clock="virtual", outcome="success",
+        success=True, grasp_time=grasp, episode_time=30.0, iterations=2, t_agent=0.0, t_prediction=0.0, t_ik=t_ik,
+        t_grasp_planning=0.0, t_motion_planning=0.0, collision_checks=0, clipped_actions=0, error=None, seed=tid,
+    )
+
+
+def _iteration(tid, i, agent, distance=0.1):
+    return IterationRow(
+        setup="blocks_3_6", trial_id=tid, agent=agent, iteration=i, sim_time=0.5 * i, look_ahead=1.0, time_budget=0.5,
+        look_ahead_raw=1.0, time_budget_raw=0.5, grasp_index=3, grasp_ok=True, plan_success=True, plan_time=0.01,
+        plan_checks=10, ee_target_distance=distance, predicted_distance=math.nan, charged=0.02,
+    )
+
+
+def _run(root, agent, ids, numerics="n1", **changes):
+    """A consolidated run of trials `ids`; changes: {trial id: (grasp time, iteration-1 distance)}."""
+    store = ResultStore(root, "blocks_3_6", agent, RunMeta(setup="blocks_3_6", agent=agent, benchmark_version="v1",
+                                                             clock="virtual", agent_spec=agent, n_trials=len(ids), numerics=numerics))
+    store.write_meta()
+    trials, iters = [], []
+    for t in ids:
+        grasp, distance = changes.get(f"t{t}", (5.0, 0.1))
+        trials.append(_trial(t, agent, grasp))
+        iters += [_iteration(t, 0, agent), _iteration(t, 1, agent, distance)]
+    store.append(trials, iters)
+    store.consolidate()
+    return root / "blocks_3_6" / f"{agent}.parquet"
+
+
+def test_equal_runs_are_identical_on_common_trials_nan_included(tmp_path):
+    a = _run(tmp_path / "a", "fixed", [0, 1, 2])
+    b = _run(tmp_path / "b", "fixed", [1, 2, 3])
+    d = diff_runs(a, b)
+    assert d.identical and d.common == [1, 2] and d.only_a == [0] and d.only_b == [3]
+    assert d.iteration_rows == 4 and not d.notes  # predicted_distance NaN == NaN
+
+
+def test_a_changed_field_is_named_with_its_trial(tmp_path):
+    a = _run(tmp_path / "a", "fixed", [0, 1])
+    b = _run(tmp_path / "b", "fixed", [0, 1], t1=(5.5, 0.2))
+    d = diff_runs(a, b)
+    assert not d.identical
+    assert d.trials == {"grasp_time": [(1, 5.0, 5.5)]}
+    assert d.iterations == {"ee_target_distance": [(1, 1, 0.1, 0.2)]}
+
+
+def test_agent_label_can_be_left_out_and_other_numerics_are_noted(tmp_path):
+    a = _run(tmp_path / "a", "fixed_look_ahead=1_time_budget=0.5", [0, 1])
+    b = _run(tmp_path / "b", "grid_search", [0, 1], numerics="n2")
+    assert set(diff_runs(a, b).trials) == {"agent"}
+    d = diff_runs(a, b, ignore=("agent",))
+    assert d.identical and "other numerics" in d.notes[0]
+
+
+def test_cli_exit_codes_and_messages(tmp_path):
+    a = _run(tmp_path / "a", "fixed", [0, 1])
+    b = _run(tmp_path / "b", "fixed", [0, 1], t0=(6.0, 0.1))
+    runner = CliRunner()
+    same = runner.invoke(main, ["diff", str(a), str(a)])
+    assert same.exit_code == 0 and "identical" in same.output
+    differ = runner.invoke(main, ["diff", str(a), str(b)])
+    assert differ.exit_code == 1 and "grasp_time" in differ.output and "trial 0" in differ.output
+    bad = runner.invoke(main, ["diff", str(a), str(b), "--ignore", "nonsense"])
+    assert bad.exit_code == 2 and "nonsense" in bad.output
+    folder = runner.invoke(main, ["diff", str(tmp_path / "a"), str(b)])
+    assert folder.exit_code == 2 and "folder" in folder.output
+    disjoint = _run(tmp_path / "c", "fixed", [5])
+    none = runner.invoke(main, ["diff", str(a), str(disjoint)])
+    assert none.exit_code == 1 and "no trial in common" in none.output
