@@ -307,6 +307,34 @@ def diff(a, b, ignore, iterations) -> None:
     else:
         _fail(f"the runs differ ({what} compared)", 1)
 
+
+@main.command()
+@click.argument("runs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--trial", "trial_id", type=click.IntRange(min=0), required=True, help="The trial id (within the setup's suite).")
+@click.option("--out", type=click.Path(path_type=Path), default=None,
+              help="PNG to write (default: trace_<setup>_<trial>.png in the current folder).")
+def trace(runs, trial_id, out) -> None:
+    """Draws one trial's iterations from one or more runs: the meta-parameters chosen, the plans, the distances.
+
+    E.g. dgbench trace results/household/grid_search.parquet results/household/online_ik.parquet --trial 3
+    """
+    from .results import ResultsError
+    from .trace import draw_trace, load_trace
+
+    try:
+        traces = [load_trace(r, trial_id) for r in runs]
+    except ResultsError as e:
+        _fail(str(e))
+    setups = sorted({t.trial["setup"] for t in traces})
+    if len(setups) > 1:
+        _fail(f"the runs are of different setups ({', '.join(setups)}): a trial id names one trial of one setup")
+    path = draw_trace(traces, out or Path(f"trace_{setups[0]}_{trial_id}.png"))
+    for t in traces:
+        tr = t.trial
+        console.print(f"{t.label}: {tr['outcome']}, {tr['iterations']} iterations, episode {tr['episode_time']:.2f} s"
+                      + (f", grasped at {tr['grasp_time']:.2f} s" if tr["success"] else ""))
+    console.print(f"wrote {path}")
+
 # ---------------------------------------------------------------- learned components
 
 

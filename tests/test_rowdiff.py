@@ -2,44 +2,11 @@
 
 from __future__ import annotations
 
-import math
-
 from click.testing import CliRunner
 
 from dgbench.cli import main
-from dgbench.results import IterationRow, ResultStore, RunMeta, TrialRow
 from dgbench.rowdiff import diff_runs
-
-
-def _trial(tid, agent, grasp=5.0, t_ik=0.25):
-    return TrialRow(
-        setup="blocks_3_6", trial_id=tid, agent=agent, benchmark_version="v1", clock="virtual", outcome="success",
-        success=True, grasp_time=grasp, episode_time=30.0, iterations=2, t_agent=0.0, t_prediction=0.0, t_ik=t_ik,
-        t_grasp_planning=0.0, t_motion_planning=0.0, collision_checks=0, clipped_actions=0, error=None, seed=tid,
-    )
-
-
-def _iteration(tid, i, agent, distance=0.1):
-    return IterationRow(
-        setup="blocks_3_6", trial_id=tid, agent=agent, iteration=i, sim_time=0.5 * i, look_ahead=1.0, time_budget=0.5,
-        look_ahead_raw=1.0, time_budget_raw=0.5, grasp_index=3, grasp_ok=True, plan_success=True, plan_time=0.01,
-        plan_checks=10, ee_target_distance=distance, predicted_distance=math.nan, charged=0.02,
-    )
-
-
-def _run(root, agent, ids, numerics="n1", **changes):
-    """A consolidated run of trials `ids`; changes: {trial id: (grasp time, iteration-1 distance)}."""
-    store = ResultStore(root, "blocks_3_6", agent, RunMeta(setup="blocks_3_6", agent=agent, benchmark_version="v1",
-                                                             clock="virtual", agent_spec=agent, n_trials=len(ids), numerics=numerics))
-    store.write_meta()
-    trials, iters = [], []
-    for t in ids:
-        grasp, distance = changes.get(f"t{t}", (5.0, 0.1))
-        trials.append(_trial(t, agent, grasp))
-        iters += [_iteration(t, 0, agent), _iteration(t, 1, agent, distance)]
-    store.append(trials, iters)
-    store.consolidate()
-    return root / "blocks_3_6" / f"{agent}.parquet"
+from tests.fake_runs import write_run as _run
 
 
 def test_equal_runs_are_identical_on_common_trials_nan_included(tmp_path):
