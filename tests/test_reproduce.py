@@ -9,13 +9,13 @@ trials; ``-m slow`` reruns all committed trials of the reference run.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import pytest
 
 from dgbench.agent import prepare_agent
 from dgbench.numerics import fingerprint, pinnable
+from dgbench.rowdiff import _same  # exact, NaN equal to NaN: what `dgbench diff` compares
 from dgbench.results import read_iterations, read_run_meta, read_trials
 from dgbench.pipeline.clock import COST_MODEL
 from dgbench.runner import LocalPool, RunSpec, benchmark_version
@@ -38,12 +38,6 @@ def _reference():
         pytest.skip(f"this machine cannot pin the numerics of {REFERENCE.name} ({meta.numerics})")
     assert meta.numerics == fingerprint(), f"{REFERENCE.name} was made with numerics {meta.numerics!r}, this process has {fingerprint()!r}"
     return meta
-
-
-def _same(a, b) -> bool:
-    if isinstance(a, float) and isinstance(b, float):
-        return a == b or (math.isnan(a) and math.isnan(b))
-    return a == b
 
 
 def _compare(trial_ids: list[int]) -> None:
