@@ -287,6 +287,16 @@ def read_iterations(path_or_dir: str | os.PathLike) -> pa.Table:
     return pa.concat_tables(tables) if tables else ITERATION_SCHEMA.empty_table()
 
 
+def one_run_file(path: str | os.PathLike) -> Path:
+    """`path` as one run's trial file, or a ResultsError naming why it is not (a folder, missing)."""
+    path = Path(path)
+    if path.is_dir():
+        raise ResultsError(f"{path}: a folder, not a run's trial file; give one (<setup>/<agent>.parquet)")
+    if not path.exists():
+        raise ResultsError(f"{path}: no such file; give a run's trial file (<setup>/<agent>.parquet)")
+    return path
+
+
 def iterations_path_for(trials_path: Path) -> Path:
     return trials_path.with_name(trials_path.name[: -len(TRIALS_SUFFIX)] + ITERATIONS_SUFFIX)
 

@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .results import ITERATION_SCHEMA, TRIAL_SCHEMA, ResultsError, iterations_path_for, read_run_meta, read_table
+from .results import ITERATION_SCHEMA, TRIAL_SCHEMA, ResultsError, iterations_path_for, one_run_file, read_run_meta, read_table
 
 
 @dataclass
@@ -39,18 +39,10 @@ def _same(a, b) -> bool:
     return a == b
 
 
-def _trial_file(path: Path) -> Path:
-    if path.is_dir():
-        raise ResultsError(f"{path}: a folder; give one run's trial file (<setup>/<agent>.parquet)")
-    if not path.exists():
-        raise ResultsError(f"{path}: no such file")
-    return path
-
-
 def diff_runs(a: str | Path, b: str | Path, ignore: tuple[str, ...] = (), iterations: bool = True) -> RowDiff:
     """Compare run files `a` and `b` on their common trial ids; `ignore` names columns left out
     (e.g. ``agent`` when a tuning cell is compared with the agent that ships its pair)."""
-    a, b = _trial_file(Path(a)), _trial_file(Path(b))
+    a, b = one_run_file(a), one_run_file(b)
     unknown = [c for c in ignore if c not in TRIAL_SCHEMA.names and c not in ITERATION_SCHEMA.names]
     if unknown:
         raise ResultsError(f"--ignore {', '.join(unknown)}: no such column (trial columns: {', '.join(TRIAL_SCHEMA.names)})")

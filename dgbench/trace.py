@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 
-from .results import ITERATION_SCHEMA, TRIAL_SCHEMA, ResultsError, conform, iterations_path_for, read_table
+from .results import ITERATION_SCHEMA, TRIAL_SCHEMA, ResultsError, conform, iterations_path_for, one_run_file, read_table
 
 
 @dataclass(frozen=True)
@@ -32,9 +32,7 @@ class Trace:
 
 def load_trace(run: str | Path, trial_id: int) -> Trace:
     """Trial `trial_id` of the run file `run`, with its iterations, or a ResultsError that says why not."""
-    run = Path(run)
-    if run.is_dir() or not run.exists():
-        raise ResultsError(f"{run}: not a run's trial file (<setup>/<agent>.parquet)")
+    run = one_run_file(run)
     rows = [r for r in read_table(run, TRIAL_SCHEMA).to_pylist() if r["trial_id"] == trial_id]
     if not rows:
         raise ResultsError(f"{run}: has no trial {trial_id}")

@@ -25,8 +25,10 @@ def test_what_cannot_be_traced_is_named(tmp_path):
     run = write_run(tmp_path, "fixed", [0])
     with pytest.raises(ResultsError, match="no trial 7"):
         load_trace(run, 7)
-    with pytest.raises(ResultsError, match="not a run's trial file"):
+    with pytest.raises(ResultsError, match="a folder, not a run's trial file"):
         load_trace(tmp_path, 0)
+    with pytest.raises(ResultsError, match="no such file"):
+        load_trace(tmp_path / "gone.parquet", 0)
     it = run.with_name("fixed.iterations.parquet")
     table = pq.read_table(it)
     pq.write_table(table.slice(0, 1), it)  # one of the trial's two iteration rows lost
