@@ -33,7 +33,8 @@ class RowDiff:
         return bool(self.common) and not self.trials and not self.iterations and not self.iteration_counts
 
 
-def _same(a, b) -> bool:
+def same_value(a, b) -> bool:
+    """Exact equality, NaN equal to NaN: what `dgbench diff` compares, field by field."""
     if isinstance(a, float) and isinstance(b, float):
         return a == b or (math.isnan(a) and math.isnan(b))
     return a == b
@@ -53,7 +54,7 @@ def diff_runs(a: str | Path, b: str | Path, ignore: tuple[str, ...] = (), iterat
     out = RowDiff(common, sorted(rows_a.keys() - rows_b.keys()), sorted(rows_b.keys() - rows_a.keys()), compared)
     for t in common:
         for c in compared:
-            if not _same(rows_a[t][c], rows_b[t][c]):
+            if not same_value(rows_a[t][c], rows_b[t][c]):
                 out.trials.setdefault(c, []).append((t, rows_a[t][c], rows_b[t][c]))
     meta_a, meta_b = read_run_meta(a), read_run_meta(b)
     if meta_a is not None and meta_b is not None and meta_a.numerics != meta_b.numerics:
@@ -80,6 +81,6 @@ def diff_runs(a: str | Path, b: str | Path, ignore: tuple[str, ...] = (), iterat
             for x, y in zip(sorted(ra, key=lambda r: r["iteration"]), sorted(rb, key=lambda r: r["iteration"])):
                 out.iteration_rows += 1
                 for c in columns:
-                    if not _same(x[c], y[c]):
+                    if not same_value(x[c], y[c]):
                         out.iterations.setdefault(c, []).append((t, x["iteration"], x[c], y[c]))
     return out

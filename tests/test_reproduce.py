@@ -15,7 +15,7 @@ import pytest
 
 from dgbench.agent import prepare_agent
 from dgbench.numerics import fingerprint, pinnable
-from dgbench.rowdiff import _same  # exact, NaN equal to NaN: what `dgbench diff` compares
+from dgbench.rowdiff import same_value  # what `dgbench diff` compares
 from dgbench.results import read_iterations, read_run_meta, read_trials
 from dgbench.pipeline.clock import COST_MODEL
 from dgbench.runner import LocalPool, RunSpec, benchmark_version
@@ -51,13 +51,13 @@ def _compare(trial_ids: list[int]) -> None:
         want_iters.setdefault(r["trial_id"], []).append(r)
     for out in LocalPool(1).run(spec, trial_ids):
         got, want = out.row.to_dict(), want_trials[out.trial_id]
-        differ = {k: (got[k], want[k]) for k in want if not _same(got[k], want[k])}
+        differ = {k: (got[k], want[k]) for k in want if not same_value(got[k], want[k])}
         assert not differ, f"trial {out.trial_id}: {differ}"
         rows = [r.to_dict() for r in out.iterations]
         wanted = sorted(want_iters.get(out.trial_id, []), key=lambda r: r["iteration"])
         assert len(rows) == len(wanted), f"trial {out.trial_id}: {len(rows)} iterations, {len(wanted)} stored"
         for g, w in zip(rows, wanted):
-            differ = {k: (g[k], w[k]) for k in w if not _same(g[k], w[k])}
+            differ = {k: (g[k], w[k]) for k in w if not same_value(g[k], w[k])}
             assert not differ, f"trial {out.trial_id} iteration {w['iteration']}: {differ}"
 
 
