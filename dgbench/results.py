@@ -84,8 +84,8 @@ ITERATION_SCHEMA = pa.schema([
     _f("plan_success", pa.bool_(), "the motion planner found a path"),
     _f("plan_time", pa.float64(), "s charged to motion planning"),
     _f("plan_checks", pa.int64(), "collision checks in planning"),
-    _f("ee_target_distance", pa.float64(), "m from the end effector to the target"),
-    _f("predicted_distance", pa.float64(), "m from the target to its predicted pose"),
+    _f("ee_target_distance", pa.float64(), "m from the end effector to the target's estimated (perceived) position"),
+    _f("predicted_distance", pa.float64(), "m from the end effector to the target's predicted position"),
     _f("charged", pa.float64(), "total s charged this iteration"),
 ])
 

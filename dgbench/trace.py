@@ -95,13 +95,13 @@ def draw_trace(traces: list[Trace], path: str | Path) -> Path:
                 tb.plot([r["sim_time"] for r in pick], [r["plan_time"] for r in pick], marker, color=c, ms=3,
                         mfc=c if ok else "none", linestyle="none",
                         label=f"{t.label}: plan {'found' if ok else 'failed'} ({len(pick)})")
-        dist.plot([r["sim_time"] for r in rows], [r["ee_target_distance"] for r in rows], color=c, label=f"{t.label}: end effector")
+        dist.plot([r["sim_time"] for r in rows], [r["ee_target_distance"] for r in rows], color=c, label=f"{t.label}: to the target")
         pd = [(r["sim_time"], r["predicted_distance"]) for r in rows if not math.isnan(r["predicted_distance"])]
         if pd:
-            dist.plot(*zip(*pd), color=c, linestyle="--", alpha=0.7, label=f"{t.label}: prediction")
+            dist.plot(*zip(*pd), color=c, linestyle="--", alpha=0.7, label=f"{t.label}: to the predicted pose")
     la.set_ylabel("look-ahead T_L (s)")
     tb.set_ylabel("time budget T_T (s)\nmarkers: planning time")
-    dist.set_ylabel("distance to target (m)")
+    dist.set_ylabel("end effector's distance (m)")
     dist.set_xlabel("simulated time (s); dotted: the trial's end")
     for ax in (la, tb, dist):
         ax.grid(alpha=0.3)
