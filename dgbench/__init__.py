@@ -4,4 +4,4 @@ from .numerics import pin as _pin
 
 _pin()  # before anything loads numpy: the libraries read their code paths when they load (numerics.py)
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"

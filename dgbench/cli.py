@@ -14,6 +14,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from . import __version__
+from .pipeline.clock import DEFAULT_PROFILE, PROFILES, profile
 from .scenario import ScenarioError
 from .setups import SETUPS, SUITE_SEED
 
@@ -133,8 +134,13 @@ def show(setup, trial_id, out_png, directory, size) -> None:
 
 @main.command()
 @click.option("--setup", type=click.Choice(list(SETUPS)), default="blocks_3_6", show_default=True)
-def calibrate(setup) -> None:
+@click.option("--reference", is_flag=True,
+              help="Time the reference implementations (the paper's kind) beside the paper and fast profiles.")
+def calibrate(setup, reference) -> None:
     """Measures the virtual clock's operations on this machine, beside the frozen charges."""
+    if reference:
+        _calibrate_reference(setup)
+        return
     from .pipeline.calibration import calibrate as measure
 
     table = Table(title="virtual clock cost model: measured here vs frozen (benchmark constants)")
@@ -147,6 +153,25 @@ def calibrate(setup) -> None:
     console.print(table)
     console.print("[dim]agent decision: frozen at 1 ms for every agent (the order of a small LSTM policy's forward pass), "
                   "whatever its own cost, so that agents are compared on their choices[/]")
+
+
+def _calibrate_reference(setup: str) -> None:
+    from .pipeline.clock import PROFILES
+    from .pipeline.reference import reference_calibration
+
+    paper, fast = PROFILES["paper"], PROFILES["fast"]
+    with console.status(f"timing the reference implementations on {setup}'s first 5 trials (about a minute)"):
+        rows = reference_calibration(setup)
+    table = Table(title=f"reference implementations (the paper's kind) on {setup}, median per call, this machine")
+    for col in ("operation", "median µs", "p10-p90 µs", "paper µs", "fast µs", "n", "note"):
+        table.add_column(col, justify="left" if col in ("operation", "note") else "right")
+    for m in rows:
+        t = m.timing
+        consts = [f"{getattr(c, m.field) * 1e6:.0f}" if m.field else "" for c in (paper, fast)]
+        table.add_row(t.operation, f"{t.median * 1e6:.0f}", f"{t.p10 * 1e6:.0f}-{t.p90 * 1e6:.0f}", *consts, str(t.n), m.note)
+    console.print(table)
+    console.print("[dim]the profiles' constants are frozen (part of the benchmark version); these timings only show "
+                  "how far this machine and load are from the paper profile's calibration (dgbench/pipeline/reference.py)[/]")
 
 
 @main.command("list-agents")
@@ -178,15 +203,16 @@ def _warn_numerics() -> None:
 @click.option("--trials", type=click.IntRange(min=1), default=None, help="Run the first N trials (default: all).")
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Worker processes (default: all cores).")
 @click.option("--clock", type=click.Choice(["virtual", "wall"]), default="virtual", show_default=True)
+@click.option("--cost", type=click.Choice(sorted(PROFILES)), default=DEFAULT_PROFILE, show_default=True,
+              help="The virtual clock's cost profile (part of the benchmark version).")
 @click.option("--param", "params", multiple=True, metavar="K=V", help="Agent parameter, repeatable.")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), default=Path("results"), show_default=True)
 @click.option("--scenarios", "scenarios", type=click.Path(path_type=Path), default=None, help="Scenario folder (default: the frozen suites).")
-def run(agent_spec, setup, trials, workers, clock, params, out_dir, scenarios) -> None:
+def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenarios) -> None:
     """Runs an agent on a setup's frozen trials; resumes where a previous run stopped."""
     import os
 
     from .agent import AgentError, parse_param_args, prepare_agent
-    from .pipeline.clock import COST_MODEL
     from .runner import LocalPool, RunSpec, benchmark_version
     from .runner import run as run_trials
     from .suites import load_setup
@@ -202,8 +228,9 @@ def run(agent_spec, setup, trials, workers, clock, params, out_dir, scenarios) -
     n = min(trials or len(suite.trials), len(suite.trials))
     workers = workers or os.cpu_count() or 1
     rs = RunSpec(setup, agent_spec, dict(spec.params), spec.label, clock, str(scenarios) if scenarios else None,
-                 benchmark_version(suite.checksum, COST_MODEL.version))
-    console.print(f"[bold]{spec.label}[/] on [bold]{setup}[/]: {n} trials, {workers} workers, {clock} clock ({spec.origin})")
+                 benchmark_version(suite.checksum, profile(cost).version), cost=cost)
+    console.print(f"[bold]{spec.label}[/] on [bold]{setup}[/]: {n} trials, {workers} workers, {clock} clock, "
+                  f"{cost} cost profile ({spec.origin})")
     _warn_numerics()
     t0 = time.perf_counter()
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),

@@ -43,6 +43,7 @@ class RunSpec:
     scenarios_dir: str | None = None
     benchmark_version: str = ""
     numerics: str = ""  # the driver's numerics.fingerprint(); a worker with other numerics refuses to start
+    cost: str = "paper"  # the virtual clock's cost profile (clock.PROFILES)
 
 
 @dataclass(frozen=True)
@@ -67,6 +68,7 @@ class _Worker:
     def __init__(self, spec: RunSpec):
         from .agent import make_agent
         from .grasps import load_grasps
+        from .pipeline.clock import profile
         from .pipeline.episode import EpisodeConfig
         from .suites import load_setup
 
@@ -75,7 +77,7 @@ class _Worker:
         self.spec = spec
         self.scenario = load_setup(spec.setup, spec.scenarios_dir)
         self.grasps = load_grasps()
-        self.config = EpisodeConfig(clock=spec.clock, benchmark_version=spec.benchmark_version)
+        self.config = EpisodeConfig(clock=spec.clock, cost=profile(spec.cost), benchmark_version=spec.benchmark_version)
         self.agent = make_agent(spec.agent_spec, spec.agent_params)
         from .sim.robot import Robot  # noqa: F401  (warm the URDF cache before forking)
         from .pipeline.planning_scene import warm_up

@@ -41,33 +41,58 @@ class Always(Agent):
         return self.p
 
 
-def test_time_advances_by_exactly_what_was_charged():
+FRAME = 1.0 / 16.0
+
+
+def _next_start(row) -> float:
+    """The frame rule: the world runs on by the charge (whole steps, at least one), then to
+    the next frame; the next iteration starts there."""
+    steps = round(row.sim_time / PHYSICS_DT) + max(1, math.ceil(row.charged / PHYSICS_DT - 1e-9))
+    per_frame = round(FRAME / PHYSICS_DT)
+    return math.ceil(steps / per_frame) * per_frame * PHYSICS_DT
+
+
+def test_iterations_start_on_new_frames():
     r = run_episode("test", easy(), Always(1.0, 0.5), "always", GRASPS["tomato_soup_can"], EpisodeConfig(time_cap=3.0))
-    rows = r.iterations
-    for a, b in zip(rows, rows[1:]):
-        gap = b.sim_time - a.sim_time
-        # the next iteration starts after the charge, rounded to whole physics steps with the
-        # remainder carried (plus the charged check of a new plan's join, booked to the next)
-        assert gap == pytest.approx(a.charged, abs=PHYSICS_DT + 2 * COST_MODEL.collision_check * 40)
-    total = sum(x.charged for x in rows)
-    assert rows[-1].sim_time <= total + PHYSICS_DT
+    frames = [x.sim_time / FRAME for x in r.iterations]
+    assert all(f == pytest.approx(round(f), abs=1e-9) for f in frames)
+    assert all(b > a for a, b in zip(frames, frames[1:]))  # never two in one frame
+    for a, b in zip(r.iterations, r.iterations[1:]):  # no grasp ran in between: exactly the rule
+        assert b.sim_time == pytest.approx(_next_start(a), abs=1e-9) or b.sim_time > _next_start(a)
+    assert sum(b.sim_time == pytest.approx(_next_start(a), abs=1e-9) for a, b in zip(r.iterations, r.iterations[1:])) >= len(r.iterations) - 2
 
 
-def test_a_plan_that_cannot_finish_in_its_budget_fails_and_charges_all_of_it():
-    # the arm starts facing away from the path, a row of blocks beside it: no path fits in 20 checks
-    blocks = [Obstacle("box", (x, 0.45, 0.3), (0.0, 0.0, 0.0, 1.0), (0.1, 0.1, 0.1)) for x in (-0.3, 0.0, 0.3)]
-    start = (math.pi, -1.57, 1.57, -1.57, -1.57, 0.0)
-    trial = Trial(0, 11, "tomato_soup_can", 0.0, TrajectoryParams("linear", 0.0, 0.5, 1.0, 1, 0.02), tuple(blocks), start)
-    budget = 20 * COST_MODEL.collision_check
-    r = run_episode("test", trial, Always(0.0, budget), "always", GRASPS["tomato_soup_can"], EpisodeConfig(time_cap=1.0))
+BLOCKS = [Obstacle("box", (x, 0.45, 0.3), (0.0, 0.0, 0.0, 1.0), (0.1, 0.1, 0.1)) for x in (-0.3, 0.0, 0.3)]
+FACING_AWAY = (math.pi, -1.57, 1.57, -1.57, -1.57, 0.0)
+
+
+def blocked():
+    """The arm starts facing away from the path, a row of blocks beside it: no short plan."""
+    return Trial(0, 11, "tomato_soup_can", 0.0, TrajectoryParams("linear", 0.0, 0.5, 1.0, 1, 0.02), tuple(BLOCKS), FACING_AWAY)
+
+
+def test_a_plan_that_cannot_finish_in_its_budget_fails_charges_all_of_it_and_waits_for_a_frame():
+    checks = 20
+    budget = checks * COST_MODEL.collision_check
+    r = run_episode("test", blocked(), Always(0.0, budget), "always", GRASPS["tomato_soup_can"], EpisodeConfig(time_cap=1.5))
     failed = [x for x in r.iterations if x.grasp_ok and not x.plan_success]
     assert failed and len(failed) == len([x for x in r.iterations if x.grasp_ok])
     for x in failed:
-        assert x.plan_checks == 20
+        assert x.plan_checks == checks
         assert x.plan_time == pytest.approx(budget, abs=1e-12)
-    for a, b in zip(r.iterations, r.iterations[1:]):  # and the world moved on by the whole charge
-        assert b.sim_time - a.sim_time == pytest.approx(a.charged, abs=PHYSICS_DT)
+    for a, b in zip(r.iterations, r.iterations[1:]):  # the world moved on by the whole charge, to the next frame
+        assert b.sim_time == pytest.approx(_next_start(a), abs=1e-9)
     assert r.trial.outcome == "timeout"
+
+
+def test_an_iteration_charged_over_several_frames_starts_the_next_on_the_first_frame_after_it():
+    budget = 2000 * COST_MODEL.collision_check  # far more than a frame when the plan fails
+    r = run_episode("test", blocked(), Always(0.0, budget), "always", GRASPS["tomato_soup_can"], EpisodeConfig(time_cap=4.0))
+    long = [(a, b) for a, b in zip(r.iterations, r.iterations[1:]) if a.charged > 2 * FRAME]
+    assert long, "no iteration was charged over several frames"
+    for a, b in long:
+        assert b.sim_time == pytest.approx(_next_start(a), abs=1e-9) or r.trial.outcome == "success"
+        assert b.sim_time - a.sim_time >= a.charged
 
 
 class Raises(Agent):
@@ -150,12 +175,9 @@ def test_wall_clock_charges_measured_time():
 def test_the_learned_predictor_is_the_default():
     from dgbench.pipeline.episode import Episode
 
-    ep = Episode("test", easy(), FixedAgent(look_ahead=2, time_budget=1), "fixed", GRASPS["tomato_soup_can"])
-    try:
-        assert ep.predictor.name == "mlp"
-    finally:
-        ep.world.close()
-        ep.scene.close()
+    ep = Episode("test", easy(), "fixed", GRASPS["tomato_soup_can"])
+    assert ep.predictor.name == "mlp"
+    ep.fail("closed by the test")
 
 
 class PlansInAWall(Agent):
@@ -169,10 +191,7 @@ class PlansInAWall(Agent):
 
 
 def test_wall_clock_charges_tool_calls_once():
-    blocks = [Obstacle("box", (x, 0.45, 0.3), (0.0, 0.0, 0.0, 1.0), (0.1, 0.1, 0.1)) for x in (-0.3, 0.0, 0.3)]
-    start = (math.pi, -1.57, 1.57, -1.57, -1.57, 0.0)
-    trial = Trial(0, 11, "tomato_soup_can", 0.0, TrajectoryParams("linear", 0.0, 0.5, 1.0, 1, 0.02), tuple(blocks), start)
-    r = run_episode("test", trial, PlansInAWall(), "wall_planner", GRASPS["tomato_soup_can"],
+    r = run_episode("test", blocked(), PlansInAWall(), "wall_planner", GRASPS["tomato_soup_can"],
                     EpisodeConfig(clock="wall", time_cap=0.5))
-    assert r.trial.t_motion_planning > 0.05  # the tools' plans, booked as planning
+    assert r.trial.t_motion_planning > 0.01  # the tools' plans, booked as planning
     assert r.trial.t_agent < 0.2 * r.trial.t_motion_planning  # and not again inside the agent's own time

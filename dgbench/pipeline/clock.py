@@ -5,18 +5,21 @@ machine, at any load, with any number of workers; `wall` charges measured second
 paper's "realistic timing" did. The motion planner's budget is enforced in the same clock:
 under `virtual`, planning stops when the charged cost of its collision checks reaches T_T.
 
-Cost model calibration (`dgbench calibrate` prints the measurements on the machine at hand).
-The constants below were measured once on the development machine (2-core x86-64, PyBullet
-3.2.7, Python 3.11) and frozen; changing any of them changes the benchmark version:
+Cost profiles. A cost model is a named, frozen profile; its name and constants are digested
+into the benchmark version, so rows of two profiles never mix in one score:
 
-- collision check: resetting the 6 joints and querying the arm against 5 boxes (with AABB
-  pruning) and itself, measured 75-105 µs; frozen at 100 µs.
-- IK solve: the closed-form UR5 IK with all 8 branches, 47 µs.
-- predictor call: frozen at 200 µs per call (a batch of look-aheads is one call); the learned
-  predictor (numpy forward pass) measured 125-300 µs for one look-ahead and 280-550 µs for
-  81 on the loaded development machine, the constant-velocity fit 30-50 µs.
-- agent decision: a flat observation and a small MLP/LSTM forward pass, frozen at 1 ms.
-- grasp planning overhead beyond its IK solves and checks: 50 µs.
+- ``paper`` (the default from 0.3.0): what the paper's implementation would spend on each
+  operation, calibrated on reference implementations written the way that system ran
+  (:mod:`.reference`: a Python-driven PyBullet collision check on the benchmark's own robot and
+  scenes, PyBullet's numerical IK, the predictor MLP and the LSTM actor in torch).
+  ``dgbench calibrate --reference`` repeats those measurements beside the constants.
+- ``fast``: the 0.2.0 constants (the benchmark's own compiled checks and closed-form IK),
+  for research on how the value of meta-control changes as planners get faster:
+  collision check 100 µs (resetting 6 joints and querying 5 boxes with AABB pruning measured
+  75-105 µs), IK 47 µs (closed form, 8 branches), predictor call 200 µs (numpy MLP, 125-300 µs),
+  agent decision 1 ms, grasp-planning overhead 50 µs.
+
+Charges are always a count of operations times a constant, whatever the real kernel costs.
 """
 
 from __future__ import annotations
@@ -32,8 +35,9 @@ SUBMODULES = ("agent", "prediction", "ik", "grasp_planning", "motion_planning")
 
 @dataclass(frozen=True)
 class CostModel:
-    """Seconds charged per operation under the virtual clock."""
+    """Seconds charged per operation under the virtual clock, under a profile name."""
 
+    name: str = "fast"
     collision_check: float = 100e-6
     ik_solve: float = 47e-6
     predictor_call: float = 200e-6
@@ -45,12 +49,32 @@ class CostModel:
         """Short digest of the constants: part of the benchmark version."""
         return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:8]
 
+    @property
+    def label(self) -> str:
+        """``name-digest``, as it enters the benchmark version."""
+        return f"{self.name}-{self.version}"
+
     def checks_for(self, seconds: float) -> int:
         """How many collision checks fit in a planning budget of `seconds`."""
         return int(seconds / self.collision_check + 1e-9)
 
 
-COST_MODEL = CostModel()
+# The paper profile's constants: the medians of the reference implementations (see
+# `.reference` for the measurements and the command that repeats them).
+PAPER = CostModel(name="paper", collision_check=400e-6, ik_solve=850e-6, predictor_call=140e-6,
+                  agent_decision=220e-6, grasp_planning=40e-6)
+FAST = CostModel(name="fast")
+PROFILES = {"paper": PAPER, "fast": FAST}
+DEFAULT_PROFILE = "paper"
+COST_MODEL = PROFILES[DEFAULT_PROFILE]
+
+
+def profile(name: str) -> CostModel:
+    """The frozen cost profile called ``name``; a clear error for any other."""
+    try:
+        return PROFILES[name]
+    except KeyError:
+        raise ValueError(f"unknown cost profile {name!r}; expected one of {sorted(PROFILES)}") from None
 
 
 @dataclass

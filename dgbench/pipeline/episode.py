@@ -1,10 +1,19 @@
-"""One dynamic-grasping episode: the paper's loop under the benchmark's clock.
+"""One dynamic-grasping episode: the paper's loop under the benchmark's clock, as a stepped process.
 
-Each iteration: perceive, let the agent choose (look-ahead, time budget), predict the target's
-pose, plan a grasp, plan a motion within the budget. All of it is charged to the clock; then
-the world advances by exactly the charge while the arm keeps executing its previous motion
-(and perception keeps sampling at 16 Hz). A successful plan replaces the motion. When the TCP
-reaches the current pre-grasp, the grasp is executed (approach, close, lift).
+``Episode.reset() -> Observation`` and ``Episode.step(MetaParams) -> (Observation | None,
+EpisodeResult | None)``: whatever drives an episode (the runner, the gymnasium environment, an
+agent in another process) makes these two calls, and the agent sees only the observation.
+
+Each iteration (paper, Sec. "Dynamic Grasping Pipeline") starts on a camera frame (16 Hz) with
+an estimate newer than the last iteration's: perceive, let the agent choose (look-ahead, time
+budget), predict the target's pose, plan a grasp, plan a motion within the budget. All of it is
+charged to the clock. The world then runs on by exactly the charge (whole physics steps, at
+least one) while the arm follows its old motion; a successful plan takes over there, and the
+world runs on, the arm following the new motion, to the next frame, where the next iteration
+starts. An iteration charged over several frames thus starts the next one on the first frame
+after its end. Between grasps the world moves kinematically where physics decides nothing
+(:mod:`.transport`). When the TCP reaches the current pre-grasp, the grasp is executed
+(approach, close, lift) with full dynamics.
 
 Episode ends: success (lifted > 3 cm), collision (arm or gripper penetrating an obstacle, or
 an arm link touching the target), knocked_over (target tilted or fallen), the end of the
@@ -37,6 +46,7 @@ from .planning_scene import PlanningScene
 from .learned_predictor import default_predictor
 from .predictor import ConstantVelocity, Predictor, fit_velocity
 from .tools import MeteredTools, plan_charged, predict_charged
+from .transport import Transport
 
 TIME_CAP = 90.0  # s: longer than any trajectory (the slowest rectangular path takes 79 s)
 LIFT_SUCCESS = 0.03  # m above the conveyor: the paper's success threshold
@@ -58,16 +68,18 @@ def inflated(obstacles, margin: float):
 @dataclass(frozen=True)
 class Prebuilt:
     """What a worker may build before forking an episode, used up by that episode: the
-    world's base (client, ground, robot) and an empty planning scene. The episode is the same
-    as with its own, call for call."""
+    world's base (client, ground, robot), an empty planning scene, and the two scenes of the
+    transport's checks. The episode is the same as with its own, call for call."""
 
     world: WorldBase | None = None
     scene: PlanningScene | None = None
     predictor: Predictor | None = None  # stateless: shared by every episode (weights loaded once)
+    truth: PlanningScene | None = None  # the transport's true obstacles
+    near: PlanningScene | None = None  # the transport's target neighbourhood
 
     @classmethod
     def build(cls) -> Prebuilt:
-        return cls(WorldBase.build(), PlanningScene(), default_predictor())
+        return cls(WorldBase.build(), PlanningScene(), default_predictor(), PlanningScene(), PlanningScene())
 
 
 @dataclass(frozen=True)
@@ -103,10 +115,13 @@ class _End(Exception):
 
 
 class Episode:
-    def __init__(self, setup: str, trial: Trial, agent: Agent, agent_name: str, grasps: tuple[Grasp, ...],
+    """One trial's episode, stepped by its driver: ``reset`` once, then ``step`` with each
+    decision until it returns a result (or :meth:`fail` to end it with an agent's error)."""
+
+    def __init__(self, setup: str, trial: Trial, agent_name: str, grasps: tuple[Grasp, ...],
                  config: EpisodeConfig = EpisodeConfig(), predictor: Predictor | None = None,
                  prebuilt: Prebuilt | None = None):
-        self.setup, self.trial, self.agent, self.agent_name = setup, trial, agent, agent_name
+        self.setup, self.trial, self.agent_name = setup, trial, agent_name
         self.config = config
         self.grasps = grasps
         prebuilt = prebuilt or Prebuilt()
@@ -114,10 +129,12 @@ class Episode:
         self.clock = Clock(config.clock, config.cost)
         self.world = World(trial, base=prebuilt.world)
         self.scene = prebuilt.scene or PlanningScene()
+        self.robot = self.world.robot
+        self.transport = Transport(self.world, prebuilt.truth or PlanningScene(), prebuilt.near or PlanningScene(),
+                                   self.robot.gripper.link_ids)
         self.perception = Perception(rng_for(trial.seed, "perception"))
         self.gp = GraspPlanner(grasps, self.scene, self.clock)
-        self.motion = PathFollower(self.world.robot)
-        self.robot = self.world.robot
+        self.motion = PathFollower(self.robot)
         self.prev = _Previous()
         self.states: list[IterationState] = []
         self.rows: list[IterationRow] = []
@@ -125,26 +142,54 @@ class Episode:
         self.grasp_time: float | None = None
         self.bbox = np.asarray(self.world.object_spec.extents) + self.perception.rng.normal(0.0, SIZE_NOISE, 3)
         self._aim: GraspChoice | None = None
+        self._pending: dict | None = None  # the iteration in progress: its state and tools
+        self.result: EpisodeResult | None = None
 
-    # ------------------------------------------------------------ the loop
+    @property
+    def info(self) -> EpisodeInfo:
+        """What the agent's ``reset`` is told (no ground truth)."""
+        return EpisodeInfo(self.setup, self.trial.trial_id, derive_seed(self.trial.seed, "agent"), self.trial.object,
+                           GraspSearch(len(self.grasps), True, tuple(tuple(g.position) + tuple(g.orientation) for g in self.grasps)))
 
-    def run(self) -> EpisodeResult:
-        outcome, message = "end_of_trajectory", None
+    # ------------------------------------------------------------ the stepped process
+
+    def reset(self) -> Observation:
+        """The first iteration's observation (frame 0)."""
+        if self._pending is not None or self.result is not None or self.rows:
+            raise RuntimeError("Episode.reset() is called once, before the first step()")
+        self._observe_frame()
+        return self._begin()
+
+    def step(self, raw, agent_seconds: float | None = None) -> tuple[Observation | None, EpisodeResult | None]:
+        """Apply the agent's decision for the iteration in progress and run the world to the
+        next iteration: (its observation, None), or (None, the result) once the episode ended.
+
+        ``raw``: what the agent's ``act`` returned; anything but finite MetaParams ends the
+        episode with an error naming the agent. ``agent_seconds``: the agent's measured time
+        (the wall clock charges it; the virtual clock charges the cost model's decision).
+        """
+        if self.result is not None:
+            raise RuntimeError("step() after the episode ended")
+        if self._pending is None:
+            raise RuntimeError("step() before reset()")
         try:
-            self._observe_frame()
-            self.agent.reset(
-                EpisodeInfo(self.setup, self.trial.trial_id, derive_seed(self.trial.seed, "agent"), self.trial.object,
-                            GraspSearch(len(self.grasps), True, tuple(tuple(g.position) + tuple(g.orientation) for g in self.grasps)))
-            )
-            while True:
-                self._iteration()
+            self._finish(raw, agent_seconds)
+            return self._begin(), None
         except _End as e:
-            outcome, message = e.outcome, e.message
+            return None, self._close(e.outcome, e.message)
         except AgentError as e:
-            outcome, message = "error", str(e)
-        finally:
-            self.world.close()
-            self.scene.close()
+            return None, self._close("error", str(e))
+
+    def fail(self, message: str) -> EpisodeResult:
+        """End the episode with outcome ``error`` (the agent raised): ``message`` names it."""
+        if self.result is not None:
+            return self.result
+        return self._close("error", message)
+
+    def _close(self, outcome: str, message: str | None) -> EpisodeResult:
+        self._pending = None
+        self.world.close()
+        self.scene.close()
         totals = self.clock.totals
         row = TrialRow(
             setup=self.setup, trial_id=self.trial.trial_id, agent=self.agent_name,
@@ -155,9 +200,13 @@ class Episode:
             t_motion_planning=totals["motion_planning"], collision_checks=self.scene.checks,
             clipped_actions=self.clipped, error=message if outcome == "error" else None, seed=self.trial.seed,
         )
-        return EpisodeResult(row, self.rows)
+        self.result = EpisodeResult(row, self.rows)
+        return self.result
 
-    def _iteration(self) -> None:
+    # ------------------------------------------------------------ one iteration
+
+    def _begin(self) -> Observation:
+        """Perceive at this frame and build the agent's observation and tools."""
         w, clock = self.world, self.clock
         t_start = w.time
         q = self.robot.joint_positions()
@@ -170,18 +219,16 @@ class Episode:
         tools = MeteredTools(clock=clock, predictor=self.predictor, history=history, world_time=t_start,
                              grasp_planner=self.gp, q_current=q, ee_position=ee_pos,
                              previous_grasp=self.prev.grasp.index if self.prev.grasp else None, time_cap=self.config.time_cap)
-        obs = Observation.from_history(self.states, tools)
-        booked = clock.pending  # the tools book their own calls: the agent's share is the rest
-        with Stopwatch() as sw:
-            try:
-                raw = self.agent.act(obs)
-            except AgentError:
-                raise
-            except Exception as e:  # an agent's bug ends its episode, named, never the run
-                tb = traceback.extract_tb(e.__traceback__)[-1]
-                raise AgentError(self.agent_name, f"act() raised {type(e).__name__}: {e} ({tb.filename}:{tb.lineno})") from e
-        in_tools = clock.pending - booked if clock.kind == "wall" else 0.0
-        clock.charge("agent", clock.cost.agent_decision, max(sw.seconds - in_tools, 0.0))
+        self._pending = dict(t_start=t_start, q=q, ee_pos=ee_pos, history=history, state=state, booked=clock.pending)
+        return Observation.from_history(self.states, tools)
+
+    def _finish(self, raw, agent_seconds: float | None) -> None:
+        """The rest of the iteration once the agent decided, then the world to the next frame."""
+        clock, it = self.clock, self._pending
+        self._pending = None
+        t_start, q, ee_pos, history, state = it["t_start"], it["q"], it["ee_pos"], it["history"], it["state"]
+        in_tools = clock.pending - it["booked"] if clock.kind == "wall" else 0.0  # the tools booked their own calls
+        clock.charge("agent", clock.cost.agent_decision, max((agent_seconds or 0.0) - in_tools, 0.0))
         params, clipped = sanitize(raw, self.agent_name)
         self.clipped += clipped
 
@@ -208,34 +255,44 @@ class Episode:
                               choice, grasp_time, predicted)
         if choice is not None:
             self._aim = choice  # the grasp the arm is heading for, until another is chosen
-        # the world moves on while this iteration computed; the arm follows its old motion
-        self._advance(charged)
-        if plan_ok:
+        # The world runs on by the charge (at least one step), the arm following its old motion;
+        # a new plan takes over there, unless a grasp ran meanwhile; then on to the next frame.
+        grasped = self._advance(max(1, math.ceil(charged / PHYSICS_DT - 1e-9)))
+        if plan_ok and not grasped:
             self._switch_motion(result.path)
-        if charged <= 0.0:  # nothing was charged (cannot happen with the cost model): keep time moving
-            self._advance(PHYSICS_DT)
+        if self.world.steps % STEPS_PER_FRAME:
+            self._advance(STEPS_PER_FRAME - self.world.steps % STEPS_PER_FRAME)
 
     # ------------------------------------------------------------ time and events
 
-    def _advance(self, seconds: float) -> None:
-        if self.world.advance(seconds, self._before_step):
-            self._execute_grasp()
-
-    def _before_step(self, w: World) -> bool:
-        """Per physics step during transport: command the arm, check contacts and the frame."""
-        self.motion.step(PHYSICS_DT)
-        if w.steps > 0:
-            self._check_contacts(grasping=False)
-        if w.steps % STEPS_PER_FRAME == 0 and w.steps > 0:
-            self._observe_frame()
-            if w.target_knocked_over():
-                raise _End("knocked_over")
-            if w.time >= w.trajectory.duration:
-                raise _End("end_of_trajectory")
-            if w.time >= self.config.time_cap:
-                raise _End("timeout")
-            return self._grasp_ready()
+    def _advance(self, n: int) -> bool:
+        """n physics steps, frame by frame; True if a grasp ran (the rest of the n is dropped:
+        the world then stands on the frame the grasp ended after)."""
+        w = self.world
+        while n > 0:
+            k = min(n, STEPS_PER_FRAME - w.steps % STEPS_PER_FRAME)
+            if not self.transport.run(k, self.motion):
+                raise _End("collision")
+            n -= k
+            if w.steps % STEPS_PER_FRAME == 0 and self._on_frame():
+                self._execute_grasp()
+                if w.steps % STEPS_PER_FRAME:
+                    self._advance(STEPS_PER_FRAME - w.steps % STEPS_PER_FRAME)
+                return True
         return False
+
+    def _on_frame(self) -> bool:
+        """A camera frame: perceive, test the episode's ends; whether the grasp starts here."""
+        w = self.world
+        self._observe_frame()
+        if w.target_knocked_over():
+            raise _End("knocked_over")
+        if w.time >= w.trajectory.duration:
+            raise _End("end_of_trajectory")
+        if w.time >= self.config.time_cap:
+            raise _End("timeout")
+        self.transport.at_frame(self.motion)
+        return self._grasp_ready()
 
     def _observe_frame(self) -> None:
         pos, quat = self.world.target_pose()
@@ -245,16 +302,8 @@ class Episode:
         """Unwanted collisions: any robot link penetrating an obstacle, or an arm link (not the
         gripper) touching the target. The gripper may touch the target before the grasp; if
         it pushes it over, the knock-over test ends the episode."""
-        w = self.world
-        gripper = self.robot.gripper.link_ids
-        for c in p.getContactPoints(bodyA=self.robot.body, physicsClientId=w.client):
-            if c[8] >= 0.0:  # within the contact margin but not touching
-                continue
-            body = c[2]
-            if body in w.obstacles:
-                raise _End("collision", None)
-            if body == w.target and c[3] not in gripper:
-                raise _End("collision", None)
+        if self.world.unwanted_contact(self.robot.gripper.link_ids):
+            raise _End("collision", None)
 
     def _estimated_pose(self, t: float) -> np.ndarray:
         """The target's current pose for the grasp's tracking: a filter of the last two seconds
@@ -288,6 +337,7 @@ class Episode:
     def _execute_grasp(self) -> None:
         w = self.world
         aim = self._aim
+        self.transport.go_dynamic(self.motion)
         p.setPhysicsEngineParameter(numSolverIterations=GRASP_SOLVER_ITERATIONS, physicsClientId=w.client)
         g = GraspExecution(self.robot, self.gp.local[aim.index], self._estimated_pose, w.time)
         while True:
@@ -351,4 +401,29 @@ def _quat(T: np.ndarray) -> np.ndarray:
 def run_episode(setup: str, trial: Trial, agent: Agent, agent_name: str, grasps: tuple[Grasp, ...],
                 config: EpisodeConfig = EpisodeConfig(), predictor: Predictor | None = None,
                 prebuilt: Prebuilt | None = None) -> EpisodeResult:
-    return Episode(setup, trial, agent, agent_name, grasps, config, predictor, prebuilt).run()
+    """Drive one episode with an agent in this process: ``reset``, then ``act``/``step`` to the end.
+
+    Only what the agent's own ``reset``/``act`` raise is its error (named, the run goes on);
+    anything raised inside the episode is the pipeline's and propagates."""
+    episode = Episode(setup, trial, agent_name, grasps, config, predictor, prebuilt)
+    obs = episode.reset()
+    try:
+        agent.reset(episode.info)
+    except Exception as e:  # noqa: BLE001
+        return episode.fail(_agent_error(agent_name, "reset", e))
+    while True:
+        with Stopwatch() as sw:
+            try:
+                raw = agent.act(obs)
+            except AgentError as e:
+                return episode.fail(str(e))
+            except Exception as e:  # an agent's bug ends its episode, named, never the run
+                return episode.fail(_agent_error(agent_name, "act", e))
+        obs, result = episode.step(raw, sw.seconds)
+        if result is not None:
+            return result
+
+
+def _agent_error(agent_name: str, call: str, e: BaseException) -> str:
+    tb = traceback.extract_tb(e.__traceback__)[-1]
+    return str(AgentError(agent_name, f"{call}() raised {type(e).__name__}: {e} ({tb.filename}:{tb.lineno})"))

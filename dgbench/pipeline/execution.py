@@ -63,25 +63,38 @@ class PathFollower:
         pts = [self.q] + self.points
         return sum(float(np.abs(b - a).max()) / self.vmax for a, b in zip(pts, pts[1:]))
 
+    def advance(self, dt: float) -> None:
+        """Advance the command by one physics step (nothing is sent to the arm)."""
+        if not self.points:
+            return
+        brake = float(np.sqrt(2.0 * self.rate * self._remaining()))
+        self.u = min(1.0, self.u + self.rate * dt, brake)
+        left = self.u * dt  # seconds at full speed to travel this step
+        self.qd = np.zeros(6)
+        while self.points and left > 0.0:
+            d = self.points[0] - self.q
+            length = float(np.abs(d).max()) / self.vmax
+            if length <= left:
+                self.q, left = self.points.pop(0), left - length
+                continue
+            self.q = self.q + d * (left / length)
+            self.qd = d / length * self.u
+            left = 0.0
+        if not self.points:
+            self.u, self.qd = 0.0, np.zeros(6)
+
     def step(self, dt: float) -> None:
         """Advance the command by one physics step and send it to the joint motors."""
-        if self.points:
-            brake = float(np.sqrt(2.0 * self.rate * self._remaining()))
-            self.u = min(1.0, self.u + self.rate * dt, brake)
-            left = self.u * dt  # seconds at full speed to travel this step
-            self.qd = np.zeros(6)
-            while self.points and left > 0.0:
-                d = self.points[0] - self.q
-                length = float(np.abs(d).max()) / self.vmax
-                if length <= left:
-                    self.q, left = self.points.pop(0), left - length
-                    continue
-                self.q = self.q + d * (left / length)
-                self.qd = d / length * self.u
-                left = 0.0
-            if not self.points:
-                self.u, self.qd = 0.0, np.zeros(6)
+        self.advance(dt)
         self.robot.command_joints(self.q, velocity=self.qd)
+
+    def state(self) -> tuple:
+        """A copy of the follower's state, for :meth:`restore`."""
+        return self.q, self.u, list(self.points), self.qd
+
+    def restore(self, state: tuple) -> None:
+        self.q, self.u, points, self.qd = state
+        self.points = list(points)
 
 
 def _angle_between(Ra: np.ndarray, Rb: np.ndarray) -> float:

@@ -98,11 +98,13 @@ class Robot:
 
     # ------------------------------------------------------------------ state
 
-    def set_joints(self, q) -> None:
-        """Teleport the arm to ``q`` (zero velocity): for collision checks and start states."""
+    def set_joints(self, q, velocity=None) -> None:
+        """Teleport the arm to ``q`` (at rest unless ``velocity`` is given): for collision
+        checks, start states and kinematic transport."""
         # Lists, not tuples: resetJointStatesMultiDof segfaults on nested tuples (3.2.7).
         positions = [[x] for x in np.asarray(q, dtype=float).tolist()]
-        p.resetJointStatesMultiDof(self.body, self._arm_list, positions, [[0.0]] * 6, physicsClientId=self.client)
+        velocities = [[0.0]] * 6 if velocity is None else [[x] for x in np.asarray(velocity, dtype=float).tolist()]
+        p.resetJointStatesMultiDof(self.body, self._arm_list, positions, velocities, physicsClientId=self.client)
 
     def joint_positions(self) -> np.ndarray:
         states = p.getJointStates(self.body, self._arm_list, physicsClientId=self.client)

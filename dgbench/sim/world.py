@@ -20,7 +20,7 @@ from ..objects import object_by_name
 from ..scenario import Trial
 from ..setups import CONVEYOR_TOP
 from ..trajectory import Trajectory
-from .bodies import create_conveyor, create_object, create_obstacle, frame_pose
+from .bodies import create_conveyor, create_object, create_obstacle, frame_pose, reset_frame_pose
 from .robot import Robot
 
 PHYSICS_DT = 1.0 / 240.0
@@ -110,6 +110,41 @@ class World:
             p.changeConstraint(self._belt, pos.tolist(), quat, maxForce=CONVEYOR_FORCE, physicsClientId=c)
             p.stepSimulation(physicsClientId=c)
 
+    def skip(self, n: int) -> None:
+        """n steps of time in which nothing is simulated (kinematic transport: the target
+        rides its trajectory exactly, the arm sits at its command); :meth:`ride` then puts the
+        bodies where they are at the new time."""
+        self.steps += n
+        self.time = self.steps * PHYSICS_DT
+
+    def riding_pose(self, t: float) -> tuple[np.ndarray, tuple[float, float, float, float]]:
+        """The target's frame pose at time t when it rides the platform undisturbed, as it
+        was placed at t = 0: on the platform's top, at the trial's yaw to the heading."""
+        pos = self.trajectory.position(t)
+        return pos, yaw_quat(float(self.trajectory.heading(t)) + self.trial.object_yaw)
+
+    def ride(self) -> None:
+        """Put the platform and the target at their riding poses (and velocities) at the
+        current time: where kinematic transport has them."""
+        c, t = self.client, self.time
+        pos, quat = self.trajectory.pose(t)
+        v = list(self.trajectory.velocity(t))
+        yaw_rate = float(self.trajectory.heading(t + PHYSICS_DT) - self.trajectory.heading(t)) / PHYSICS_DT
+        p.resetBasePositionAndOrientation(self.conveyor, pos.tolist(), quat, physicsClientId=c)
+        p.changeConstraint(self._belt, pos.tolist(), quat, maxForce=CONVEYOR_FORCE, physicsClientId=c)
+        tpos, tquat = self.riding_pose(t)
+        reset_frame_pose(c, self.target, tpos.tolist(), tquat)
+        for body in (self.conveyor, self.target):
+            p.resetBaseVelocity(body, v, [0.0, 0.0, yaw_rate], physicsClientId=c)
+
+    def off_ride(self) -> tuple[float, float]:
+        """How far the target is from its riding pose: (position error m, rotation error rad)."""
+        pos, quat = self.target_pose()
+        rpos, rquat = self.riding_pose(self.time)
+        R = quat_to_matrix(quat).T @ quat_to_matrix(np.asarray(rquat))
+        angle = float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+        return float(np.linalg.norm(pos - rpos)), angle
+
     def advance(self, seconds: float, before_step=None) -> bool:
         """Moves the world on by `seconds` (whole steps, carrying the remainder).
 
@@ -168,6 +203,17 @@ class World:
         """Contacts of any arm or gripper link with any obstacle (after the last step, or
         within `margin` m by a distance query)."""
         return [c for o in self.obstacles for c in self._contacts(self.robot.body, o, margin)]
+
+    def unwanted_contact(self, allowed_target_links) -> bool:
+        """After a step: does any robot link penetrate an obstacle, or a robot link other than
+        ``allowed_target_links`` (the gripper's) touch the target? Contacts within the margin
+        but not touching do not count."""
+        for c in p.getContactPoints(bodyA=self.robot.body, physicsClientId=self.client):
+            if c[8] >= 0.0:
+                continue
+            if c[2] in self.obstacles or (c[2] == self.target and c[3] not in allowed_target_links):
+                return True
+        return False
 
     def robot_target_contacts(self) -> list[Contact]:
         return self._contacts(self.robot.body, self.target)
