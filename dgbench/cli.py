@@ -143,7 +143,7 @@ def calibrate(setup, reference) -> None:
         return
     from .pipeline.calibration import calibrate as measure
 
-    table = Table(title="virtual clock cost model: measured here vs frozen (benchmark constants)")
+    table = Table(title="fast cost profile: dgbench's own implementations measured here vs the frozen constants")
     for col in ("operation", "measured µs", "frozen µs", "ratio"):
         table.add_column(col, justify="left" if col == "operation" else "right")
     for m in measure(setup):
@@ -163,15 +163,18 @@ def _calibrate_reference(setup: str) -> None:
     with console.status(f"timing the reference implementations on {setup}'s first 5 trials (about a minute)"):
         rows = reference_calibration(setup)
     table = Table(title=f"reference implementations (the paper's kind) on {setup}, median per call, this machine")
-    for col in ("operation", "median µs", "p10-p90 µs", "paper µs", "fast µs", "n", "note"):
+    for col in ("operation", "median µs", "p10-p90 µs", "CPU µs", "paper µs", "fast µs", "n", "note"):
         table.add_column(col, justify="left" if col in ("operation", "note") else "right")
     for m in rows:
         t = m.timing
         consts = [f"{getattr(c, m.field) * 1e6:.0f}" if m.field else "" for c in (paper, fast)]
-        table.add_row(t.operation, f"{t.median * 1e6:.0f}", f"{t.p10 * 1e6:.0f}-{t.p90 * 1e6:.0f}", *consts, str(t.n), m.note)
+        table.add_row(t.operation, f"{t.median * 1e6:.0f}", f"{t.p10 * 1e6:.0f}-{t.p90 * 1e6:.0f}",
+                      f"{t.cpu_median * 1e6:.0f}", *consts, str(t.n), m.note)
     console.print(table)
-    console.print("[dim]the profiles' constants are frozen (part of the benchmark version); these timings only show "
-                  "how far this machine and load are from the paper profile's calibration (dgbench/pipeline/reference.py)[/]")
+    console.print("[dim]median and p10-p90: wall time; CPU: the median of the thread's CPU time (on a loaded machine the "
+                  "wall time includes waiting for a core). The profiles' constants are frozen (part of the benchmark "
+                  "version); these timings show how far this machine and load are from the paper profile's calibration "
+                  "(dgbench/pipeline/reference.py)[/]")
 
 
 @main.command("list-agents")

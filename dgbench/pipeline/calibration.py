@@ -1,8 +1,10 @@
 """Measures what the virtual clock's operations really cost on this machine.
 
-The frozen `CostModel` was set from these measurements once; `dgbench calibrate` repeats them
-so that anyone can see how far a machine is from the model (the benchmark's numbers do not
-change: they are charged from the model, not from this).
+The frozen ``fast`` profile was set from these measurements of dgbench's own implementations
+once; `dgbench calibrate` repeats them so that anyone can see how far a machine is from the
+model (the benchmark's numbers do not change: they are charged from the model, not from this).
+The ``paper`` profile is calibrated on the reference implementations instead
+(:mod:`.reference`, `dgbench calibrate --reference`).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import numpy as np
 
 from .. import kinematics
 from ..suites import load_setup
-from .clock import COST_MODEL
+from .clock import PROFILES
 from .perception import Perception
 from .planning_scene import PlanningScene
 from .learned_predictor import default_predictor
@@ -39,6 +41,7 @@ def _per_call(fn, n: int) -> float:
 
 
 def calibrate(setup: str = "blocks_3_6", trials: int = 10, seed: int = 0) -> list[Measurement]:
+    fast = PROFILES["fast"]
     rng = np.random.default_rng(seed)
     suite = load_setup(setup)
     qs = rng.uniform(-np.pi, np.pi, (200, 6))
@@ -57,10 +60,10 @@ def calibrate(setup: str = "blocks_3_6", trials: int = 10, seed: int = 0) -> lis
     history, predictor = perception.history(), default_predictor()
     predict = _per_call(lambda: predictor.predict(history, 12.0, np.linspace(0, 8, 17)), 200)
     return [
-        Measurement(f"collision check ({setup}, median of {trials} scenes)", float(np.median(checks)), COST_MODEL.collision_check),
-        Measurement("IK solve (all 8 branches)", ik, COST_MODEL.ik_solve),
-        Measurement("predictor call (the learned predictor, 17 look-aheads)", predict, COST_MODEL.predictor_call),
-        Measurement("agent decision (random: stacked observation + act)", _agent_decision(rng), COST_MODEL.agent_decision),
+        Measurement(f"collision check ({setup}, median of {trials} scenes)", float(np.median(checks)), fast.collision_check),
+        Measurement("IK solve (all 8 branches)", ik, fast.ik_solve),
+        Measurement("predictor call (the learned predictor, 17 look-aheads)", predict, fast.predictor_call),
+        Measurement("agent decision (random: stacked observation + act)", _agent_decision(rng), fast.agent_decision),
     ]
 
 

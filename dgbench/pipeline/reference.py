@@ -87,21 +87,25 @@ TORCH_THREADS = 1  # see _torch_threads
 
 @dataclass(frozen=True)
 class Timing:
-    """Seconds per call of one operation: median, 10th and 90th percentiles over ``n`` calls."""
+    """Seconds per call of one operation: median, 10th and 90th percentiles of the wall time
+    over ``n`` calls, and the median of the calling thread's CPU time (on a loaded machine the
+    wall time includes waiting for a core; the CPU time does not)."""
 
     operation: str
     median: float
     p10: float
     p90: float
     n: int
+    cpu_median: float = math.nan
 
     @classmethod
-    def of(cls, operation: str, samples: Sequence[float]) -> "Timing":
+    def of(cls, operation: str, samples: Sequence[float], cpu: Sequence[float] = ()) -> "Timing":
         s = np.asarray(samples, dtype=float)
         if s.size == 0:
             return cls(operation, math.nan, math.nan, math.nan, 0)
         p10, med, p90 = np.percentile(s, [10, 50, 90])
-        return cls(operation, float(med), float(p10), float(p90), int(s.size))
+        c = np.asarray(cpu, dtype=float)
+        return cls(operation, float(med), float(p10), float(p90), int(s.size), float(np.median(c)) if c.size else math.nan)
 
 
 @contextmanager
@@ -119,15 +123,16 @@ def _torch_threads(n: int):
         torch.set_num_threads(before)
 
 
-def _timed(fn: Callable[[], object], n: int) -> list[float]:
-    """Wall time of each of n calls (after one untimed warm-up call)."""
+def _timed(fn: Callable[[], object], n: int) -> tuple[list[float], list[float]]:
+    """Wall and thread CPU time of each of n calls (after one untimed warm-up call)."""
     fn()
-    out = []
+    wall, cpu = [], []
     for _ in range(n):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         fn()
-        out.append(time.perf_counter() - t0)
-    return out
+        cpu.append(time.thread_time() - c0)
+        wall.append(time.perf_counter() - t0)
+    return wall, cpu
 
 
 # --------------------------------------------------------------------------- collision check
@@ -137,8 +142,9 @@ class ReferenceChecker:
     """The paper-style collision check: robot, obstacles and a ground plane in one DIRECT client.
 
     :meth:`is_free` is the check (see the module docstring); every call counts in
-    :attr:`checks`. With ``record=True`` each call's wall time and answer are appended to
-    :attr:`records` as (seconds, free).
+    :attr:`checks`. With ``record=True`` each call's wall time, this thread's CPU time and the
+    answer are appended to :attr:`records` as (wall seconds, CPU seconds, free): on a loaded
+    machine the CPU time is close to what the check costs on an idle one, the wall time not.
     """
 
     def __init__(self, obstacles: Sequence[Obstacle] = (), record: bool = False) -> None:
@@ -152,7 +158,7 @@ class ReferenceChecker:
         self.self_pairs = tuple((cm.link_list[a], cm.link_list[b]) for a, b in zip(cm.self_a, cm.self_b))
         self.obstacle_bodies: list[int] = []
         self.checks = 0
-        self.records: list[tuple[float, bool]] | None = [] if record else None
+        self.records: list[tuple[float, float, bool]] | None = [] if record else None
         self.set_obstacles(obstacles)
 
     def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
@@ -165,9 +171,9 @@ class ReferenceChecker:
         if self.records is None:
             self.checks += 1
             return self._free(q)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         free = self._free(q)
-        self.records.append((time.perf_counter() - t0, free))
+        self.records.append((time.perf_counter() - t0, time.thread_time() - c0, free))
         self.checks += 1
         return free
 
@@ -387,11 +393,12 @@ def measure_collision_checks(problems: Sequence[Problem], budget_seconds: float 
             plans.append(birrt(checker, pr.start, pr.goal, budget_seconds, seed + k).wall_seconds)
         rec = checker.records or []
     times = np.array([r[0] for r in rec])
-    free = np.array([r[1] for r in rec], dtype=bool)
+    cpu = np.array([r[1] for r in rec])
+    free = np.array([r[2] for r in rec], dtype=bool)
     return {
-        "checked": Timing.of("collision check (configurations the reference BiRRT checked)", times),
-        "free": Timing.of("  of them collision free", times[free]),
-        "colliding": Timing.of("  of them colliding (early exit)", times[~free]),
+        "checked": Timing.of("collision check (configurations the reference BiRRT checked)", times, cpu),
+        "free": Timing.of("  of them collision free", times[free], cpu[free]),
+        "colliding": Timing.of("  of them colliding (early exit)", times[~free], cpu[~free]),
         "plans": Timing.of("reference BiRRT, wall time per plan", plans),
     }
 
@@ -441,11 +448,11 @@ def measure_ik(questions: Sequence["GraspQuestion"], iterations: int = IK_ITERAT
             accepted.append(ok)
             return ok
 
-        times = _timed(solve, len(cases))
+        times, cpu = _timed(solve, len(cases))
     finally:
         p.disconnect(physicsClientId=c)
     share = float(np.mean(accepted[1:])) if len(accepted) > 1 else math.nan
-    return Timing.of(f"IK (PyBullet calculateInverseKinematics, {iterations} iterations, + FK accept test)", times), share
+    return Timing.of(f"IK (PyBullet calculateInverseKinematics, {iterations} iterations, + FK accept test)", times, cpu), share
 
 
 def _pose_history(seed: int = 0):
@@ -487,8 +494,8 @@ def measure_predictor(n: int = 500, seed: int = 0) -> dict[str, Timing]:
     with _torch_threads(TORCH_THREADS):
         return {
             "forward": Timing.of(f"predictor call (MLP forward pass in torch, 1 look-ahead, {TORCH_THREADS} thread)",
-                                 _timed(forward, n)),
-            "call": Timing.of("  with the history's features and the decoding (numpy)", _timed(call, n)),
+                                 *_timed(forward, n)),
+            "call": Timing.of("  with the history's features and the decoding (numpy)", *_timed(call, n)),
         }
 
 
@@ -510,7 +517,7 @@ def measure_agent_decision(n: int = 500, seed: int = 0) -> Timing:
         return float(a[0]), float(a[1])
 
     with _torch_threads(TORCH_THREADS):
-        return Timing.of(f"agent decision (LSTM actor in torch, {TORCH_THREADS} thread)", _timed(decide, n))
+        return Timing.of(f"agent decision (LSTM actor in torch, {TORCH_THREADS} thread)", *_timed(decide, n))
 
 
 @dataclass(frozen=True, eq=False)
@@ -584,18 +591,19 @@ def measure_grasp_planning(questions: Sequence[GraspQuestion], repeats: int = 3)
     from .clock import Clock
     from .grasp_planner import GraspPlanner
 
-    times = []
+    times, cpu = [], []
     for qn in questions:
         stub = GraspPlanner(qn.grasps, None, Clock())  # type: ignore[arg-type]  (no scene: never checked)
         for _ in range(repeats):
             replay = iter(qn.answers)
             stub._ik = lambda T, q_ref: next(replay)
             stub._free = lambda q: next(replay)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             stub.plan(qn.pose, qn.q, qn.ee, qn.previous)
-            dt = time.perf_counter() - t0
+            dc, dt = time.thread_time() - c0, time.perf_counter() - t0
         times.append(dt)
-    return Timing.of("grasp-planning overhead (GraspPlanner.plan, IK and checks replayed)", times)
+        cpu.append(dc)
+    return Timing.of("grasp-planning overhead (GraspPlanner.plan, IK and checks replayed)", times, cpu)
 
 
 @dataclass(frozen=True)
