@@ -42,18 +42,34 @@ and times it. Nothing here is used by an episode: it exists to calibrate, and to
 
 torch is imported only by the two network measurements (episodes never import it).
 
-Measured (``dgbench calibrate --reference``: the first 5 trials of blocks_3_6; 2-core x86-64
-development machine shared with other work, PyBullet 3.2.7, torch 2.13 CPU, Python 3.11;
-median [p10-p90] per call):
+Measured (``dgbench calibrate --reference``: the first 5 trials of blocks_3_6, and the first
+2 of cluttered_household for the check; 2-core x86-64 development machine, PyBullet 3.2.7,
+torch 2.13 CPU, Python 3.11). The machine was shared with other developers' runs (load
+average 3.9-4.5 on 2 cores): the same command four times gave medians that differ by up to
+1.8x, CPU time moving with wall time (contention for the cores' caches, not only waiting),
+so each figure is the range of the four medians, then p10-p90 of the quietest run:
 
-- collision check, over the configurations the reference BiRRT checked: MEASURED_CHECK
-- IK: MEASURED_IK
-- predictor call: MEASURED_PREDICTOR
-- agent decision: MEASURED_AGENT
-- grasp-planning overhead: MEASURED_GRASP
+- collision check, over the configurations the reference BiRRT checked (7,000-9,500 a run):
+  314-554 µs [165-417]; collision free 320-568 µs, colliding (early exit) 168-288 µs. On
+  cluttered_household (20 obstacles) 457-811 µs: the check makes one whole-body query per
+  obstacle (5-15 µs each for a box far from the arm, more near it), so its cost grows with
+  the scene, which one constant cannot follow.
+- IK, 100 iterations: 804-1458 µs [701-4153], 56 % of the grasp planner's pre-grasp poses
+  accepted (three quarters of the reachable ones); PyBullet's default 20 iterations:
+  325-568 µs, 17 % accepted.
+- predictor call, the torch forward pass: 74-147 µs [71-118]; with the history's features and
+  the decoding: 141-297 µs.
+- agent decision: 128-255 µs [126-160].
+- grasp-planning overhead: 36-70 µs [35-40].
 
-Whole plans (``python benchmarks/plan_calibration.py``, problems from real episodes) are in
-``results/bench/plan_calibration.json``.
+The ``paper`` profile's constants (400, 850, 140, 220, 40 µs) each lie inside these ranges.
+
+Whole plans (``python benchmarks/plan_calibration.py``: 309 problems from fixed (2, 1)
+episodes on blocks_3_6 and cluttered_household, 4 s budget) are in
+``results/bench/plan_calibration.json``: the two planners need about as many checks to a
+first path (median ratio 1.07), and the reference's CPU time over dgbench's charge
+(shortcutting included) has a median of 0.98 over both setups, 0.68 on blocks_3_6 and 1.75
+on cluttered_household, where the reference check costs twice as much.
 """
 
 from __future__ import annotations
@@ -62,7 +78,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pybullet as p
@@ -616,10 +632,23 @@ class ReferenceMeasurement:
 
 
 def reference_calibration(setup: str = "blocks_3_6", trials: int = 5, plans_per_trial: int = 3,
-                          budget_seconds: float = 2.0, seed: int = 0) -> list[ReferenceMeasurement]:
-    """Every reference measurement, in CostModel field order (about 30-60 s on two cores)."""
+                          budget_seconds: float = 2.0, seed: int = 0,
+                          contrast: str | None = "cluttered_household") -> list[ReferenceMeasurement]:
+    """Every reference measurement, in CostModel field order (about 30-60 s on two cores).
+
+    ``contrast``: a second setup whose collision checks are timed too (its first 2 trials):
+    the reference check makes one whole-body query per obstacle, so its cost grows with the
+    number of obstacles, which one constant cannot follow.
+    """
     problems = trial_problems(setup, trials, plans_per_trial)
     checks = measure_collision_checks(problems, budget_seconds, seed)
+    extra = []
+    if contrast:
+        other = trial_problems(contrast, 2, plans_per_trial)
+        counts = sorted({len(pr.obstacles) for pr in other})
+        t = measure_collision_checks(other, budget_seconds, seed)["checked"]
+        extra.append(ReferenceMeasurement("", replace(t, operation=f"  on {contrast} (first 2 trials, "
+                                                                      f"{'/'.join(map(str, counts))} obstacles)")))
     questions = grasp_questions(setup, trials)
     ik, accepted = measure_ik(questions)
     ik_default, accepted_default = measure_ik(questions, 20)
@@ -631,6 +660,7 @@ def reference_calibration(setup: str = "blocks_3_6", trials: int = 5, plans_per_
                              f"[{plans.p10:.2f}-{plans.p90:.2f}] each"),
         ReferenceMeasurement("", checks["free"]),
         ReferenceMeasurement("", checks["colliding"]),
+        *extra,
         ReferenceMeasurement("ik_solve", ik, f"{accepted:.0%} of {ik.n} pre-grasp poses accepted"),
         ReferenceMeasurement("", ik_default, f"{accepted_default:.0%} accepted"),
         ReferenceMeasurement("predictor_call", predictor["forward"]),
