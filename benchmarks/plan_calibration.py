@@ -22,7 +22,9 @@ on planning problems taken from real episodes.
    figures are appended to a cache (``--cache``, default /tmp/dgbench-plan-calibration/) as
    soon as it is done, so a killed run loses at most one problem; the same command resumes.
    ``--shard i/n`` evaluates every n-th problem from the i-th (into its own cache file), and
-   ``--merge`` only summarises what the caches hold.
+   ``--merge`` only summarises what the caches hold. ``--budget-clock cpu`` reads the
+   reference's budget on its thread's CPU time instead of the wall clock (on a loaded machine
+   a wall-clock budget times out plans that an idle one would finish).
 3. Report, per setup and overall: median and p90 of the time (failures count as the 4 s
    budget), success within 1 s and 4 s, the share solved within 0.05/0.25/1/4 s, and the median
    per-problem ratio reference / dgbench on the problems both solve; to
@@ -32,6 +34,8 @@ on planning problems taken from real episodes.
     python benchmarks/plan_calibration.py --shard 0/2 &   # or in two shards ...
     python benchmarks/plan_calibration.py --shard 1/2
     python benchmarks/plan_calibration.py --merge         # ... then the report
+    python benchmarks/plan_calibration.py --budget-clock cpu --cache /tmp/dgbench-plan-calibration-cpu \
+        --json results/bench/plan_calibration_cpu_budget.json
 """
 
 from __future__ import annotations
@@ -189,7 +193,7 @@ def load_problems(path: Path) -> tuple[list[dict], dict]:
 # --------------------------------------------------------------------------- evaluation
 
 
-def evaluate(problems, cache_file: Path, console) -> None:
+def evaluate(problems, cache_file: Path, console, budget_clock: str = "wall") -> None:
     """Both planners on each problem not yet in any cache file; one JSON line per problem."""
     from dgbench.pipeline.motion_planner import plan, seed_ompl
     from dgbench.pipeline.planning_scene import PlanningScene
@@ -208,7 +212,8 @@ def evaluate(problems, cache_file: Path, console) -> None:
             ref.set_obstacles(pr["obstacles"])
             ref.records.clear()
             c0 = time.thread_time()
-            r = birrt(ref, pr["start"], pr["goal"], BUDGET, seed=pr["index"])
+            r = birrt(ref, pr["start"], pr["goal"], BUDGET, seed=pr["index"],
+                      timer=time.thread_time if budget_clock == "cpu" else time.perf_counter)
             ref_cpu = time.thread_time() - c0
             times = np.array([t for t, _, _ in ref.records])
             cpu = np.array([c for _, c, _ in ref.records])
@@ -228,7 +233,7 @@ def evaluate(problems, cache_file: Path, console) -> None:
                 "ref_sample_free": [bool(f) for f in free[pick]], "ref_sample_weight": len(times) / max(len(pick), 1),
                 "dg_success": d.success, "dg_status": d.status, "dg_checks": d.checks, "dg_planner_checks": d.planner_checks,
                 "dg_charged": d.checks * check, "dg_charged_to_path": d.planner_checks * check,
-                "dg_wall": d.wall_seconds, "check_constant": check, "load": os.getloadavg()[0],
+                "dg_wall": d.wall_seconds, "check_constant": check, "load": os.getloadavg()[0], "budget_clock": budget_clock,
             }
             out.write(json.dumps(row) + "\n")
             out.flush()
@@ -386,6 +391,9 @@ def main() -> None:
     ap.add_argument("--shard", default="0/1", help="i/n: evaluate problems i, i+n, i+2n, ...")
     ap.add_argument("--limit", type=int, default=None, help="evaluate only the first N problems (a quick look)")
     ap.add_argument("--merge", action="store_true", help="only summarise the cached results")
+    ap.add_argument("--budget-clock", choices=("wall", "cpu"), default="wall",
+                    help="the reference BiRRT's 4 s budget in wall time, or in its thread's CPU time (what an idle "
+                         "machine would give it; for a loaded one). Use a separate --cache for each")
     ap.add_argument("--json", type=Path, default=OUT)
     args = ap.parse_args()
     console = Console()
@@ -397,13 +405,16 @@ def main() -> None:
         i, n = (int(x) for x in args.shard.split("/"))
         mine = [pr for pr in problems[: args.limit] if pr["index"] % n == i]
         console.print(f"evaluating {len(mine)} of {len(problems)} problems (shard {i}/{n}), cache {args.cache}")
-        evaluate(mine, args.cache / f"evaluations.{i}of{n}.jsonl", console)
+        evaluate(mine, args.cache / f"evaluations.{i}of{n}.jsonl", console, args.budget_clock)
     problems, info = load_problems(args.problems)
     rows = read_cache(args.cache)
     known = {pr["index"] for pr in problems}
     rows = [r for r in rows if r["index"] in known]
+    clocks = sorted({r.get("budget_clock", "wall") for r in rows})
+    if len(clocks) > 1:
+        raise SystemExit(f"{args.cache} mixes reference budgets on {clocks}; use one cache per --budget-clock")
     summary = summarise(rows)
-    report = {"command": " ".join(sys.argv), "budget_s": BUDGET, "problems_file": str(args.problems),
+    report = {"command": " ".join(sys.argv), "budget_s": BUDGET, "reference_budget_clock": clocks[0] if clocks else None, "problems_file": str(args.problems),
               "problems_total": len(problems), "evaluated": len(rows), "collection": info, "summary": summary,
               "cache": str(args.cache)}
     args.json.parent.mkdir(parents=True, exist_ok=True)

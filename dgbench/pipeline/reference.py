@@ -279,13 +279,16 @@ class _Timeout(Exception):
 
 
 def birrt(checker: ReferenceChecker, start, goal, budget_seconds: float, seed: int = 0, *,
-          resolution: float = RESOLUTION, range_: float = RANGE) -> BiRRTResult:
+          resolution: float = RESOLUTION, range_: float = RANGE,
+          timer: Callable[[], float] = time.perf_counter) -> BiRRTResult:
     """RRTConnect in plain Python over ``checker`` within ``budget_seconds`` of wall time.
 
-    See the module docstring. The start and the goal are checked first.
+    See the module docstring. The start and the goal are checked first. ``timer`` is the
+    clock the budget is read on: wall time by default; ``time.thread_time`` makes it this
+    thread's CPU time, what the plan would take on an idle machine.
     """
     t0 = time.perf_counter()
-    deadline = t0 + budget_seconds
+    deadline = timer() + budget_seconds
     checks0 = checker.checks
     rng = np.random.default_rng(seed)
     start = np.array(start, dtype=float).reshape(6)
@@ -303,7 +306,7 @@ def birrt(checker: ReferenceChecker, start, goal, budget_seconds: float, seed: i
         n = max(1, math.ceil(float(np.max(np.abs(b - a))) / resolution))
         d = b - a
         for k in range(1, n + 1):
-            if time.perf_counter() >= deadline:
+            if timer() >= deadline:
                 raise _Timeout
             if not checker.is_free(a + d * (k / n)):
                 return False
@@ -324,7 +327,7 @@ def birrt(checker: ReferenceChecker, start, goal, budget_seconds: float, seed: i
     ta, tb = _Tree(start), _Tree(goal)  # ta grows towards the sample, tb connects to it
     a_is_start = True
     try:
-        while time.perf_counter() < deadline:
+        while timer() < deadline:
             sample = rng.uniform(JOINT_LOWER, JOINT_UPPER)
             if grow(ta, sample) != _TRAPPED:
                 new = ta.nodes[ta.n - 1].copy()
