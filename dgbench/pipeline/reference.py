@@ -68,8 +68,10 @@ Whole plans (``python benchmarks/plan_calibration.py``: 309 problems from fixed 
 episodes on blocks_3_6 and cluttered_household, 4 s budget) are in
 ``results/bench/plan_calibration.json``: the two planners need about as many checks to a
 first path (median ratio 1.07), and the reference's CPU time over dgbench's charge
-(shortcutting included) has a median of 0.98 over both setups, 0.68 on blocks_3_6 and 1.75
-on cluttered_household, where the reference check costs twice as much.
+(shortcutting included) has a median of 0.94-0.98 over both setups, 0.68-0.79 on blocks_3_6
+and 1.35-1.75 on cluttered_household, where the reference check costs 1.6-2 times as much
+(two runs: reference budget on the wall clock at load 6, and on CPU time at load 4.4,
+``results/bench/plan_calibration_cpu_budget.json``).
 """
 
 from __future__ import annotations
