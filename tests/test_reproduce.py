@@ -23,15 +23,18 @@ from dgbench.suites import load_setup
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 REFERENCE = RESULTS / "blocks_3_6" / "fixed_look_ahead=2_time_budget=1.parquet"
-SHORT_TRIALS = [1, 2, 7]  # three of the reference run's shortest episodes
+RERUN = ("dgbench run --agent fixed --param look_ahead=2 --param time_budget=1 --setup blocks_3_6 --trials 500")
 
 
 def _reference():
-    if not REFERENCE.exists():
-        pytest.skip(f"{REFERENCE} is not there: run it (README, Results), then this test applies")
+    # The reference is part of the repository: missing or stale, it is a failure, not a skip
+    # (a benchmark change that forgot to rerun it would otherwise pass unnoticed).
+    assert REFERENCE.exists(), f"{REFERENCE} is missing: run `{RERUN}` and commit it"
     meta = read_run_meta(REFERENCE)
-    if meta is None or meta.benchmark_version != benchmark_version(load_setup(meta.setup).checksum, COST_MODEL.version):
-        pytest.skip(f"{REFERENCE.name} is of another benchmark version: rerun it, then this test applies")
+    current = benchmark_version(load_setup("blocks_3_6").checksum, COST_MODEL.version)
+    assert meta is not None and meta.benchmark_version == current, (
+        f"{REFERENCE.name} is of benchmark version {meta.benchmark_version if meta else '?'}, this code is {current}: "
+        f"move it to results/archive/, run `{RERUN}` and commit it")
     # Rows agree to the last bit only between equal numerics (numerics.py): a machine that cannot
     # take the pinned paths cannot reproduce them; one that can and differs is a failure.
     if not pinnable():
@@ -61,8 +64,15 @@ def _compare(trial_ids: list[int]) -> None:
             assert not differ, f"trial {out.trial_id} iteration {w['iteration']}: {differ}"
 
 
+def _shortest(n: int = 3) -> list[int]:
+    """The reference run's n shortest episodes (by simulated time), chosen from its rows."""
+    rows = sorted(read_trials(REFERENCE).to_pylist(), key=lambda r: (r["episode_time"], r["trial_id"]))
+    return [r["trial_id"] for r in rows[:n]]
+
+
 def test_short_trials_reproduce_the_committed_rows():
-    _compare(SHORT_TRIALS)
+    _reference()
+    _compare(_shortest())
 
 
 @pytest.mark.slow
