@@ -126,14 +126,14 @@ class World:
     def ride(self) -> None:
         """Put the platform and the target at their riding poses (and velocities) at the
         current time: where kinematic transport has them."""
-        c, t = self.client, self.time
-        pos, quat = self.trajectory.pose(t)
-        v = list(self.trajectory.velocity(t))
-        yaw_rate = float(self.trajectory.heading(t + PHYSICS_DT) - self.trajectory.heading(t)) / PHYSICS_DT
+        c, t, traj = self.client, self.time, self.trajectory
+        pos, heading = traj.position(t), float(traj.heading(t))  # what pose(t) and riding_pose(t) give
+        quat = yaw_quat(heading)
+        v = list(traj.velocity(t))
+        yaw_rate = (float(traj.heading(t + PHYSICS_DT)) - heading) / PHYSICS_DT
         p.resetBasePositionAndOrientation(self.conveyor, pos.tolist(), quat, physicsClientId=c)
         p.changeConstraint(self._belt, pos.tolist(), quat, maxForce=CONVEYOR_FORCE, physicsClientId=c)
-        tpos, tquat = self.riding_pose(t)
-        reset_frame_pose(c, self.target, tpos.tolist(), tquat)
+        reset_frame_pose(c, self.target, pos.tolist(), yaw_quat(heading + self.trial.object_yaw))
         for body in (self.conveyor, self.target):
             p.resetBaseVelocity(body, v, [0.0, 0.0, yaw_rate], physicsClientId=c)
 
