@@ -103,6 +103,18 @@ class _Previous:
     predicted: np.ndarray | None = None
 
 
+@dataclass(frozen=True, eq=False)
+class _Iteration:
+    """The iteration in progress between its observation and the agent's decision."""
+
+    t_start: float
+    q: np.ndarray
+    ee_pos: np.ndarray
+    history: object  # the PoseHistory the observation was built from
+    state: IterationState
+    booked: float  # the clock's pending charge when the agent got its tools
+
+
 @dataclass
 class EpisodeResult:
     trial: TrialRow
@@ -142,7 +154,7 @@ class Episode:
         self.grasp_time: float | None = None
         self.bbox = np.asarray(self.world.object_spec.extents) + self.perception.rng.normal(0.0, SIZE_NOISE, 3)
         self._aim: GraspChoice | None = None
-        self._pending: dict | None = None  # the iteration in progress: its state and tools
+        self._pending: _Iteration | None = None
         self.result: EpisodeResult | None = None
 
     @property
@@ -219,15 +231,15 @@ class Episode:
         tools = MeteredTools(clock=clock, predictor=self.predictor, history=history, world_time=t_start,
                              grasp_planner=self.gp, q_current=q, ee_position=ee_pos,
                              previous_grasp=self.prev.grasp.index if self.prev.grasp else None, time_cap=self.config.time_cap)
-        self._pending = dict(t_start=t_start, q=q, ee_pos=ee_pos, history=history, state=state, booked=clock.pending)
+        self._pending = _Iteration(t_start, q, ee_pos, history, state, clock.pending)
         return Observation.from_history(self.states, tools)
 
     def _finish(self, raw, agent_seconds: float | None) -> None:
         """The rest of the iteration once the agent decided, then the world to the next frame."""
         clock, it = self.clock, self._pending
         self._pending = None
-        t_start, q, ee_pos, history, state = it["t_start"], it["q"], it["ee_pos"], it["history"], it["state"]
-        in_tools = clock.pending - it["booked"] if clock.kind == "wall" else 0.0  # the tools booked their own calls
+        t_start, q, ee_pos, history, state = it.t_start, it.q, it.ee_pos, it.history, it.state
+        in_tools = clock.pending - it.booked if clock.kind == "wall" else 0.0  # the tools booked their own calls
         clock.charge("agent", clock.cost.agent_decision, max((agent_seconds or 0.0) - in_tools, 0.0))
         params, clipped = sanitize(raw, self.agent_name)
         self.clipped += clipped
