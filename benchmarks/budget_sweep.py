@@ -59,19 +59,25 @@ def summarise(setup: str, trials: int, out: Path) -> dict:
 
     from dgbench.score import mcnemar_exact, wilson_interval
 
+    def column(table, name):
+        return np.array(table.column(name).to_pylist())
+
     def load(la, tt):
         path = out / setup / f"{_label(la, tt)}.parquet"
-        t = pq.read_table(path).to_pandas()
-        t = t[t.trial_id < trials].sort_values("trial_id")
-        row = {"look_ahead": la, "time_budget": tt, "trials": int(len(t)), "success": float(t.success.mean()),
-               "ci95": list(wilson_interval(int(t.success.sum()), len(t))),
-               "grasp_time_median": float(t.grasp_time[t.success].median()) if t.success.any() else None}
+        t = pq.read_table(path, columns=["trial_id", "success", "grasp_time"])
+        ids, ok, gt = column(t, "trial_id"), column(t, "success").astype(bool), column(t, "grasp_time")
+        keep = ids < trials
+        ids, ok, gt = ids[keep], ok[keep], gt[keep]
+        row = {"look_ahead": la, "time_budget": tt, "trials": int(len(ids)), "success": float(ok.mean()),
+               "ci95": list(wilson_interval(int(ok.sum()), len(ok))),
+               "grasp_time_median": float(np.median(gt[ok].astype(float))) if ok.any() else None}
         ipath = path.with_name(path.name.replace(".parquet", ".iterations.parquet"))
         if ipath.exists():
-            it = pq.read_table(ipath, columns=["trial_id", "grasp_ok", "plan_success", "plan_time", "time_budget"]).to_pandas()
-            it = it[(it.trial_id < trials) & it.grasp_ok]
-            row["plans_spending_whole_budget"] = float(((~it.plan_success) & (it.plan_time >= it.time_budget - 1e-9)).mean())
-        return row, t.set_index("trial_id").success
+            it = pq.read_table(ipath, columns=["trial_id", "grasp_ok", "plan_success", "plan_time", "time_budget"])
+            sel = (column(it, "trial_id") < trials) & column(it, "grasp_ok").astype(bool)
+            whole = ~column(it, "plan_success").astype(bool) & (column(it, "plan_time") >= column(it, "time_budget") - 1e-9)
+            row["plans_spending_whole_budget"] = float(whole[sel].mean()) if sel.any() else None
+        return row, dict(zip(ids.tolist(), ok.tolist()))
 
     report = {"setup": setup, "trials": trials, "budget_sweep": [], "look_ahead_sweep": []}
     successes = {}
@@ -81,18 +87,24 @@ def summarise(setup: str, trials: int, out: Path) -> dict:
         successes[(la, tt)] = s
 
     def paired(a, b) -> dict:
-        x, y = successes[a].align(successes[b], join="inner")
+        common = sorted(set(successes[a]) & set(successes[b]))
+        x = np.array([successes[a][k] for k in common])
+        y = np.array([successes[b][k] for k in common])
         only_a, only_b = int((x & ~y).sum()), int((~x & y).sum())
-        return {"a": list(a), "b": list(b), "n": int(len(x)), "difference": float(x.mean() - y.mean()),
+        return {"a": list(a), "b": list(b), "n": len(common), "difference": float(x.mean() - y.mean()),
                 "only_a": only_a, "only_b": only_b, "mcnemar_p": float(mcnemar_exact(only_a, only_b))}
 
     small, large = (FIXED_LOOK_AHEAD, BUDGETS[0]), (FIXED_LOOK_AHEAD, BUDGETS[-1])
     report["budget_paired"] = [paired((FIXED_LOOK_AHEAD, b), large) for b in BUDGETS[:-1]] + \
                               [paired((FIXED_LOOK_AHEAD, b), small) for b in BUDGETS[1:]]
-    table = [[int(successes[(FIXED_LOOK_AHEAD, b)].sum()), int((~successes[(FIXED_LOOK_AHEAD, b)]).sum())] for b in BUDGETS]
+    def counts(key):
+        v = np.array(list(successes[key].values()))
+        return [int(v.sum()), int((~v).sum())]
+
+    table = [counts((FIXED_LOOK_AHEAD, b)) for b in BUDGETS]
     chi2, p, dof, _ = chi2_contingency(np.array(table))
     report["budget_chi2"] = {"chi2": float(chi2), "dof": int(dof), "p": float(p)}
-    table = [[int(successes[(la, FIXED_BUDGET)].sum()), int((~successes[(la, FIXED_BUDGET)]).sum())] for la in LOOK_AHEADS]
+    table = [counts((la, FIXED_BUDGET)) for la in LOOK_AHEADS]
     chi2, p, dof, _ = chi2_contingency(np.array(table))
     report["look_ahead_chi2"] = {"chi2": float(chi2), "dof": int(dof), "p": float(p)}
     return report

@@ -29,32 +29,49 @@ def _stats(x) -> dict:
     return {"n": int(len(x)), "median": float(np.median(x)), "p90": float(np.percentile(x, 90))}
 
 
-def regime(folder: Path, setup: str, agent: str, trials: int | None) -> dict | None:
+def _columns(path: Path, columns=None) -> dict[str, np.ndarray]:
+    t = pq.read_table(path, columns=columns)
+    return {c: np.array(t.column(c).to_pylist(), dtype=object if c in ("outcome",) else None) for c in t.column_names}
+
+
+def trials_of(folder: Path, setup: str, agent: str, trials: int | None) -> dict[str, np.ndarray] | None:
     path = folder / setup / f"{agent}.parquet"
     if not path.exists():
         return None
-    t = pq.read_table(path).to_pandas()
-    if trials is not None:
-        t = t[t.trial_id < trials]
+    t = _columns(path, ["trial_id", "success", "iterations", "grasp_time", "outcome"])
+    keep = np.ones(len(t["trial_id"]), bool) if trials is None else t["trial_id"] < trials
+    return {k: v[keep] for k, v in t.items()}
+
+
+def regime(folder: Path, setup: str, agent: str, trials: int | None) -> dict | None:
+    t = trials_of(folder, setup, agent, trials)
+    if t is None:
+        return None
+    ok = t["success"].astype(bool)
+    outcomes, counts = np.unique(t["outcome"].astype(str), return_counts=True)
     out = {
-        "trials": int(len(t)),
-        "success": float(t.success.mean()),
-        "iterations_per_episode": _stats(t.iterations),
-        "grasp_time": _stats(t.grasp_time[t.success]),
-        "outcomes": {k: int(v) for k, v in t.outcome.value_counts().items()},
+        "trials": int(len(ok)),
+        "success": float(ok.mean()),
+        "iterations_per_episode": _stats(t["iterations"]),
+        "grasp_time": _stats(t["grasp_time"][ok].astype(float)),
+        "outcomes": {str(k): int(v) for k, v in zip(outcomes, counts)},
     }
     ipath = folder / setup / f"{agent}.iterations.parquet"
     if ipath.exists():
-        it = pq.read_table(ipath, columns=["trial_id", "iteration", "sim_time", "charged", "plan_success",
-                                            "plan_time", "time_budget", "grasp_ok"]).to_pandas()
-        it = it[it.trial_id.isin(set(t.trial_id))].sort_values(["trial_id", "iteration"])
-        out["charged_per_iteration"] = _stats(it.charged)
-        frame = np.floor(it.sim_time / FRAME + 1e-9)
-        same = (frame.groupby(it.trial_id).diff() == 0).sum()
-        out["iterations_in_previous_frame"] = float(same / max(len(it) - it.trial_id.nunique(), 1))
-        planned = it[it.grasp_ok]
-        exhausted = (~planned.plan_success) & (planned.plan_time >= planned.time_budget - 1e-9)
-        out["plans_spending_whole_budget"] = float(exhausted.mean()) if len(planned) else None
+        it = _columns(ipath, ["trial_id", "iteration", "sim_time", "charged", "plan_success", "plan_time",
+                              "time_budget", "grasp_ok"])
+        keep = np.isin(it["trial_id"], t["trial_id"])
+        it = {k: v[keep] for k, v in it.items()}
+        order = np.lexsort((it["iteration"], it["trial_id"]))
+        it = {k: v[order] for k, v in it.items()}
+        out["charged_per_iteration"] = _stats(it["charged"])
+        frame = np.floor(it["sim_time"] / FRAME + 1e-9)
+        same_trial = it["trial_id"][1:] == it["trial_id"][:-1]
+        same = int(((frame[1:] == frame[:-1]) & same_trial).sum())
+        out["iterations_in_previous_frame"] = float(same / max(int(same_trial.sum()), 1))
+        planned = it["grasp_ok"].astype(bool)
+        failed = ~it["plan_success"].astype(bool) & (it["plan_time"] >= it["time_budget"] - 1e-9)
+        out["plans_spending_whole_budget"] = float(failed[planned].mean()) if planned.any() else None
     return out
 
 
@@ -114,10 +131,8 @@ def _figure(args, report) -> None:
         for folder, label in ((args.results, "this version"), (args.baseline, "baseline")):
             if folder is None or not (folder / s / f"{args.agent}.parquet").exists():
                 continue
-            t = pq.read_table(folder / s / f"{args.agent}.parquet").to_pandas()
-            if args.trials is not None:
-                t = t[t.trial_id < args.trials]
-            g = t.grasp_time[t.success]
+            t = trials_of(folder, s, args.agent, args.trials)
+            g = t["grasp_time"][t["success"].astype(bool)].astype(float)
             ax.hist(g, bins=np.linspace(0, 40, 41), alpha=0.5, density=True, label=f"{label} (n={len(g)})")
         pp = report["setups"][s]["paper_grid_search_grasp_time"]
         if pp:
