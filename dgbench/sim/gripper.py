@@ -63,6 +63,8 @@ class GripperJoints:
     pads: tuple[int, int]  # left, right
     links: tuple[int, ...]  # every link of the gripper (coupling, base, fingers, pads, tcp)
     tcp: int
+    left: tuple[int, ...] = ()  # links of the left finger (outer and inner knuckle, fingers, pad)
+    right: tuple[int, ...] = ()
 
 
 def find_gripper_joints(client: int, body: int) -> GripperJoints:
@@ -85,6 +87,8 @@ def find_gripper_joints(client: int, body: int) -> GripperJoints:
         pads=(links[_PAD_LINKS[0]], links[_PAD_LINKS[1]]),
         links=tuple(sorted(i for n, i in links.items() if n.startswith(_GRIPPER_LINK_PREFIX) or n == "tcp")),
         tcp=links["tcp"],
+        left=tuple(sorted(i for n, i in links.items() if n.startswith(_GRIPPER_LINK_PREFIX + "left_"))),
+        right=tuple(sorted(i for n, i in links.items() if n.startswith(_GRIPPER_LINK_PREFIX + "right_"))),
     )
 
 
@@ -112,6 +116,12 @@ class Gripper:
     def pad_links(self) -> tuple[int, int]:
         """Left and right pad link indices, for contact queries."""
         return self.joints.pads
+
+    @property
+    def finger_links(self) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        """The links of the left and of the right finger (knuckles, finger, pad), for telling
+        which side touches an object."""
+        return self.joints.left, self.joints.right
 
     @property
     def link_ids(self) -> tuple[int, ...]:
