@@ -8,6 +8,8 @@ and times from inside the child, exclusively (nested calls are not counted twice
 - physics: PyBullet's stepSimulation,
 - collision_checks: the planning scene's configuration checks (planner, grasp planner, tools),
 - ik: closed-form IK solves, prediction: predictor calls, agent: the agent's act(),
+- transport: the kinematic transport's own work between frames (0.3.0; its physics steps and
+  checks count as physics and collision checks),
 - rest: everything else (the episode loop, OMPL's own work, observations, contact queries).
 
 Besides (not a category, it overlaps them): the grasp execution's share, i.e. the time from
@@ -39,7 +41,7 @@ import tempfile
 import time
 from pathlib import Path
 
-CATEGORIES = ("world_build", "physics", "collision_checks", "ik", "prediction", "agent", "rest")
+CATEGORIES = ("world_build", "physics", "collision_checks", "ik", "prediction", "agent", "transport", "rest")
 
 
 class _Timers:
@@ -119,6 +121,12 @@ def _instrument(timers: _Timers) -> None:
     world.World.__init__ = timers.wrap(world.World.__init__, "world_build")
     for cls in _predictor_classes(predictor):
         cls.predict = timers.wrap(cls.predict, "prediction")
+    try:  # 0.3.0: the kinematic transport's own work (its physics and checks are counted apart)
+        from dgbench.pipeline import transport
+
+        transport.Transport.run = timers.wrap(transport.Transport.run, "transport")
+    except ImportError:
+        pass
 
 
 def _predictor_classes(module) -> list[type]:
@@ -161,7 +169,10 @@ def _floor(trial, seconds: float) -> float:
     """Stepping time of the trial's world for `seconds` with nothing else (not its build)."""
     import pybullet
 
-    from dgbench.pipeline.episode import DEFAULT_SOLVER_ITERATIONS
+    try:
+        from dgbench.pipeline.grasping import DEFAULT_SOLVER_ITERATIONS
+    except ImportError:  # a baseline from before pipeline.grasping (0.2.0)
+        from dgbench.pipeline.episode import DEFAULT_SOLVER_ITERATIONS
     from dgbench.sim.world import PHYSICS_DT, World
 
     w = World(trial)

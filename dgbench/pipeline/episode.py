@@ -27,7 +27,6 @@ import traceback
 from dataclasses import dataclass, field
 
 import numpy as np
-import pybullet as p
 
 from ..agent import Agent, AgentError, EpisodeInfo, GraspSearch, IterationState, Observation, pad_obstacles, sanitize
 from ..agent.observation import MAX_OBSTACLES
@@ -38,10 +37,11 @@ from ..scenario import Trial
 from ..seeding import derive_seed, rng_for
 from ..sim.world import PHYSICS_DT, World, WorldBase
 from .clock import COST_MODEL, Clock, CostModel, Stopwatch
-from .execution import GRASP_SOLVER_ITERATIONS, GraspExecution, PathFollower, grasp_ready
+from .execution import PathFollower, grasp_ready
+from .grasping import STEPS_PER_FRAME, execute_grasp
 from .grasp_planner import GraspChoice, GraspPlanner, pose_matrix
 from .motion_planner import check_edge
-from .perception import PERIOD, SIZE_NOISE, Perception
+from .perception import SIZE_NOISE, Perception
 from .planning_scene import PlanningScene
 from .learned_predictor import default_predictor
 from .predictor import ConstantVelocity, Predictor, fit_velocity
@@ -49,9 +49,6 @@ from .tools import MeteredTools, plan_charged, predict_charged
 from .transport import Transport
 
 TIME_CAP = 90.0  # s: longer than any trajectory (the slowest rectangular path takes 79 s)
-LIFT_SUCCESS = 0.03  # m above the conveyor: the paper's success threshold
-STEPS_PER_FRAME = int(round(PERIOD / PHYSICS_DT))  # 15 physics steps per 16 Hz frame
-DEFAULT_SOLVER_ITERATIONS = 50
 PLANNING_MARGIN = 0.02  # m added to each side of a perceived obstacle: 2 sigma of the perception noise
 
 
@@ -88,6 +85,7 @@ class EpisodeConfig:
     cost: CostModel = COST_MODEL
     time_cap: float = TIME_CAP
     benchmark_version: str = "unversioned"
+    grasp: str = "full"  # the grasp's physics model (grasping.MODELS); "fast" is not the benchmark's
 
 
 @dataclass
@@ -310,13 +308,6 @@ class Episode:
         pos, quat = self.world.target_pose()
         self.perception.observe(self.world.time, pos, quat)
 
-    def _check_contacts(self, grasping: bool) -> None:
-        """Unwanted collisions: any robot link penetrating an obstacle, or an arm link (not the
-        gripper) touching the target. The gripper may touch the target before the grasp; if
-        it pushes it over, the knock-over test ends the episode."""
-        if self.world.unwanted_contact(self.robot.gripper.link_ids):
-            raise _End("collision", None)
-
     def _estimated_pose(self, t: float) -> np.ndarray:
         """The target's current pose for the grasp's tracking: a filter of the last two seconds
         (the constant-velocity fit at look-ahead 0), not a forecast; uncharged, as execution is."""
@@ -347,38 +338,18 @@ class Episode:
                 return
 
     def _execute_grasp(self) -> None:
-        w = self.world
-        aim = self._aim
+        """The grasp, under full dynamics (:mod:`.grasping`); a failed one lets the loop try
+        again if the target still stands."""
         self.transport.go_dynamic(self.motion)
-        p.setPhysicsEngineParameter(numSolverIterations=GRASP_SOLVER_ITERATIONS, physicsClientId=w.client)
-        g = GraspExecution(self.robot, self.gp.local[aim.index], self._estimated_pose, w.time)
-        while True:
-            phase = g.step(w.time + PHYSICS_DT)
-            w.step(1)
-            self._check_contacts(grasping=True)
-            if w.steps % STEPS_PER_FRAME == 0:
-                self._observe_frame()
-            if phase == "lift" and self.grasp_time is None and w.target_height() > LIFT_SUCCESS:
-                self.grasp_time = w.time
-            if phase == "done":
-                break
-            if phase in ("approach", "close") and w.target_knocked_over():
-                raise _End("knocked_over")
-        if w.target_height() > LIFT_SUCCESS and self._held():
-            raise _End("success")
-        # a failed grasp: open, settle, and let the loop try again if the target is still standing
+        g = execute_grasp(self.world, self.robot, self.gp.local[self._aim.index], self._estimated_pose,
+                          self._observe_frame, self.config.grasp)
+        if g.outcome == "success":
+            self.grasp_time = g.grasp_time
+        if g.outcome != "failed":
+            raise _End(g.outcome)
         self.grasp_time = None
-        self.robot.gripper.open()
-        p.setPhysicsEngineParameter(numSolverIterations=DEFAULT_SOLVER_ITERATIONS, physicsClientId=w.client)
         self.motion = PathFollower(self.robot)
         self._aim = None
-        if w.target_knocked_over():
-            raise _End("knocked_over")
-
-    def _held(self) -> bool:
-        pads = self.robot.gripper.pad_links
-        touching = {c[3] for c in p.getContactPoints(bodyA=self.robot.body, bodyB=self.world.target, physicsClientId=self.world.client)}
-        return all(pad in touching for pad in pads) or len(touching) >= 2
 
     # ------------------------------------------------------------ the agent's state
 
