@@ -128,7 +128,7 @@ def _figure(args, report) -> None:
 
     fig, axes = plt.subplots(1, len(SETUPS), figsize=(14, 3.2), sharey=True)
     for ax, s in zip(axes, SETUPS):
-        for folder, label in ((args.results, "this version"), (args.baseline, "baseline")):
+        for folder, label in ((args.results, "this version"), (args.baseline, args.baseline.name if args.baseline else "")):
             if folder is None or not (folder / s / f"{args.agent}.parquet").exists():
                 continue
             t = trials_of(folder, s, args.agent, args.trials)
