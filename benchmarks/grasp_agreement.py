@@ -70,52 +70,25 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
-import pickle
 import sys
 import time
 from collections import Counter, defaultdict
 from pathlib import Path
 
+from forking import forked  # benchmarks/forking.py, beside this script
+
 OUTCOMES = ("success", "failed", "knocked_over", "collision")
 
 
-def wilson(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    if n == 0:
-        return (0.0, 1.0)
-    ph = k / n
-    d = 1 + z * z / n
-    c = (ph + z * z / (2 * n)) / d
-    h = z * math.sqrt(ph * (1 - ph) / n + z * z / (4 * n * n)) / d
-    return (max(0.0, c - h), min(1.0, c + h))
+def wilson(k: int, n: int) -> tuple[float, float]:
+    """The scorer's Wilson interval; (0, 1) for no grasps."""
+    from dgbench.score import wilson_interval
+
+    return (0.0, 1.0) if n == 0 else wilson_interval(k, n)
 
 
 # ------------------------------------------------------------------ inside the episode's process
-
-
-def _fork_call(fn, *args):
-    """fn(*args) in a forked child; its (picklable) result, or ("error", text)."""
-    r, w = os.pipe()
-    pid = os.fork()
-    if pid == 0:
-        os.close(r)
-        try:
-            payload = pickle.dumps(("ok", fn(*args)))
-        except BaseException as e:  # noqa: BLE001
-            import traceback
-
-            payload = pickle.dumps(("error", f"{type(e).__name__}: {e}\n{traceback.format_exc(limit=5)}"))
-        with os.fdopen(w, "wb") as f:
-            f.write(payload)
-        os._exit(0)
-    os.close(w)
-    with os.fdopen(r, "rb") as f:
-        data = f.read()
-    os.waitpid(pid, 0)
-    if not data:
-        return ("error", "child died without a result")
-    return pickle.loads(data)
 
 
 def _fast_child(ep, variant: dict) -> dict:
@@ -167,7 +140,7 @@ def _install_hook(setup: str, trial, variants: list[dict], max_triggers: int, lo
                "t_trigger": self.world.time, "aim": self._aim.index}
         rec["fast"] = []
         for v in variants:
-            status, value = _fork_call(_fast_child, self, v)
+            status, value = forked(_fast_child, self, v)
             rec["fast"].append(value if status == "ok" else {"outcome": "error", "error": value})
         t_cpu, t_wall = time.process_time(), time.perf_counter()
         steps0 = self.world.steps
@@ -358,7 +331,7 @@ def main() -> None:
         for trial in trials:
             if (setup, trial.trial_id) in done:
                 continue
-            status, value = _fork_call(_episode_child, setup, trial, agent, spec.label, grasps, prebuilt, variants,
+            status, value = forked(_episode_child, setup, trial, agent, spec.label, grasps, prebuilt, variants,
                                        args.max_triggers, str(log_path), args.time_cap)
             _append(str(log_path), {"episode_done": True, "setup": setup, "trial_id": trial.trial_id,
                                     "result": value if status == "ok" else {"error": value}})

@@ -44,10 +44,11 @@ import argparse
 import json
 import math
 import os
-import pickle
 import sys
 import time
 from pathlib import Path
+
+from forking import forked  # benchmarks/forking.py, beside this script
 
 import numpy as np
 
@@ -71,24 +72,7 @@ def paper_check_seconds() -> float:
 
 
 def _forked(fn, *args):
-    r, w = os.pipe()
-    pid = os.fork()
-    if pid == 0:  # the child: run, send, leave without cleanup handlers
-        os.close(r)
-        try:
-            payload = pickle.dumps(("ok", fn(*args)))
-        except BaseException as e:  # noqa: BLE001  (report anything to the parent)
-            payload = pickle.dumps(("error", f"{type(e).__name__}: {e}"))
-        with os.fdopen(w, "wb") as f:
-            f.write(payload)
-        os._exit(0)
-    os.close(w)
-    with os.fdopen(r, "rb") as f:
-        data = f.read()
-    os.waitpid(pid, 0)
-    if not data:
-        return ("error", "the episode process died without a result")
-    return pickle.loads(data)
+    return forked(fn, *args)
 
 
 def _episode_problems(setup: str, trial, agent, label: str, grasps, prebuilt, per_trial: int) -> dict:

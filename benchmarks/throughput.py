@@ -33,13 +33,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import pickle
 import shutil
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from forking import forked  # benchmarks/forking.py, beside this script
 
 CATEGORIES = ("world_build", "physics", "collision_checks", "ik", "prediction", "agent", "transport", "rest")
 
@@ -186,21 +187,7 @@ def _floor(trial, seconds: float) -> float:
 
 
 def _forked(fn, *args) -> dict:
-    r, w = os.pipe()
-    pid = os.fork()
-    if pid == 0:  # the child: run, send, leave without cleanup handlers
-        os.close(r)
-        try:
-            payload = pickle.dumps(("ok", fn(*args)))
-        except BaseException as e:  # noqa: BLE001  (report anything to the parent)
-            payload = pickle.dumps(("error", f"{type(e).__name__}: {e}"))
-        with os.fdopen(w, "wb") as f:
-            f.write(payload)
-        os._exit(0)
-    os.close(w)
-    with os.fdopen(r, "rb") as f:
-        status, value = pickle.loads(f.read())
-    os.waitpid(pid, 0)
+    status, value = forked(fn, *args)
     if status != "ok":
         raise RuntimeError(value)
     return value
