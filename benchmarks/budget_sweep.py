@@ -11,6 +11,7 @@ tables, when there). Writes ``results/bench/fig5_<setup>.json`` and ``docs/fig5_
 
     python benchmarks/budget_sweep.py --setup blocks_3_6 --trials 300 --workers 2
     python benchmarks/budget_sweep.py --setup blocks_3_6 --trials 300 --summary-only
+    python benchmarks/budget_sweep.py --setup household --trials 300 --sweep budget
 """
 
 from __future__ import annotations
@@ -35,8 +36,13 @@ def _label(look_ahead: float, budget: float) -> str:
     return prepare_agent("fixed", {"look_ahead": look_ahead, "time_budget": budget}).label
 
 
-def points() -> list[tuple[str, float, float]]:
-    pts = [("budget", FIXED_LOOK_AHEAD, b) for b in BUDGETS] + [("look_ahead", la, FIXED_BUDGET) for la in LOOK_AHEADS]
+def _sweep(kinds) -> list[tuple[str, float, float]]:
+    return ([("budget", FIXED_LOOK_AHEAD, b) for b in BUDGETS] if "budget" in kinds else []) + \
+           ([("look_ahead", la, FIXED_BUDGET) for la in LOOK_AHEADS] if "look_ahead" in kinds else [])
+
+
+def points(kinds=("budget", "look_ahead")) -> list[tuple[str, float, float]]:
+    pts = _sweep(kinds)
     seen, out = set(), []
     for kind, la, tt in pts:
         if (la, tt) not in seen:  # (2, 1) is on both sweeps: run once
@@ -45,8 +51,8 @@ def points() -> list[tuple[str, float, float]]:
     return out
 
 
-def run_points(setup: str, trials: int, workers: int, out: Path) -> None:
-    for _, la, tt in points():
+def run_points(setup: str, trials: int, workers: int, out: Path, kinds) -> None:
+    for _, la, tt in points(kinds):
         cmd = [sys.executable, "-m", "dgbench.cli", "run", "--agent", "fixed", "--param", f"look_ahead={la:g}",
                "--param", f"time_budget={tt:g}", "--setup", setup, "--trials", str(trials), "--workers", str(workers),
                "--out", str(out)]
@@ -54,7 +60,7 @@ def run_points(setup: str, trials: int, workers: int, out: Path) -> None:
         subprocess.run(cmd, check=True)
 
 
-def summarise(setup: str, trials: int, out: Path) -> dict:
+def summarise(setup: str, trials: int, out: Path, kinds=("budget", "look_ahead")) -> dict:
     from scipy.stats import chi2_contingency
 
     from dgbench.score import mcnemar_exact, wilson_interval
@@ -81,7 +87,7 @@ def summarise(setup: str, trials: int, out: Path) -> dict:
 
     report = {"setup": setup, "trials": trials, "budget_sweep": [], "look_ahead_sweep": []}
     successes = {}
-    for kind, la, tt in [("budget", FIXED_LOOK_AHEAD, b) for b in BUDGETS] + [("look_ahead", la, FIXED_BUDGET) for la in LOOK_AHEADS]:
+    for kind, la, tt in _sweep(kinds):
         row, s = load(la, tt)
         report[f"{kind}_sweep"].append(row)
         successes[(la, tt)] = s
@@ -94,6 +100,8 @@ def summarise(setup: str, trials: int, out: Path) -> dict:
         return {"a": list(a), "b": list(b), "n": len(common), "difference": float(x.mean() - y.mean()),
                 "only_a": only_a, "only_b": only_b, "mcnemar_p": float(mcnemar_exact(only_a, only_b))}
 
+    if "budget" not in kinds:
+        return report
     small, large = (FIXED_LOOK_AHEAD, BUDGETS[0]), (FIXED_LOOK_AHEAD, BUDGETS[-1])
     report["budget_paired"] = [paired((FIXED_LOOK_AHEAD, b), large) for b in BUDGETS[:-1]] + \
                               [paired((FIXED_LOOK_AHEAD, b), small) for b in BUDGETS[1:]]
@@ -104,6 +112,8 @@ def summarise(setup: str, trials: int, out: Path) -> dict:
     table = [counts((FIXED_LOOK_AHEAD, b)) for b in BUDGETS]
     chi2, p, dof, _ = chi2_contingency(np.array(table))
     report["budget_chi2"] = {"chi2": float(chi2), "dof": int(dof), "p": float(p)}
+    if "look_ahead" not in kinds:
+        return report
     table = [counts((la, FIXED_BUDGET)) for la in LOOK_AHEADS]
     chi2, p, dof, _ = chi2_contingency(np.array(table))
     report["look_ahead_chi2"] = {"chi2": float(chi2), "dof": int(dof), "p": float(p)}
@@ -116,11 +126,12 @@ def draw(report: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
-    for ax, key, x, xlabel, title in (
-        (axes[0], "budget_sweep", "time_budget", "time budget T_T (s)", f"T_L = {FIXED_LOOK_AHEAD:g} s"),
-        (axes[1], "look_ahead_sweep", "look_ahead", "look-ahead T_L (s)", f"T_T = {FIXED_BUDGET:g} s"),
-    ):
+    panels = [p for p in (("budget_sweep", "time_budget", "time budget T_T (s)", f"T_L = {FIXED_LOOK_AHEAD:g} s"),
+                          ("look_ahead_sweep", "look_ahead", "look-ahead T_L (s)", f"T_T = {FIXED_BUDGET:g} s"))
+              if report[p[0]]]
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.6), sharey=True, squeeze=False)
+    axes = axes[0]
+    for ax, (key, x, xlabel, title) in zip(axes, panels):
         rows = report[key]
         xs = np.array([r[x] for r in rows])
         ys = np.array([r["success"] for r in rows])
@@ -146,10 +157,12 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("results/bench/fig5"))
     ap.add_argument("--summary-only", action="store_true", help="only summarise the stored runs")
+    ap.add_argument("--sweep", choices=("both", "budget", "look_ahead"), default="both")
     args = ap.parse_args()
+    kinds = ("budget", "look_ahead") if args.sweep == "both" else (args.sweep,)
     if not args.summary_only:
-        run_points(args.setup, args.trials, args.workers, args.out)
-    report = summarise(args.setup, args.trials, args.out)
+        run_points(args.setup, args.trials, args.workers, args.out, kinds)
+    report = summarise(args.setup, args.trials, args.out, kinds)
     Path("results/bench").mkdir(parents=True, exist_ok=True)
     Path(f"results/bench/fig5_{args.setup}.json").write_text(json.dumps(report, indent=1))
     draw(report, Path(f"docs/fig5_{args.setup}.png"))
@@ -158,8 +171,8 @@ def main() -> None:
             whole = r.get("plans_spending_whole_budget")
             print(f"T_L={r['look_ahead']:<4g} T_T={r['time_budget']:<5g} success {r['success']:.3f} "
                   f"[{r['ci95'][0]:.3f}, {r['ci95'][1]:.3f}]" + (f"  whole-budget plans {whole:.1%}" if whole is not None else ""))
-    print("budgets, chi-square:", report["budget_chi2"], " look-aheads:", report["look_ahead_chi2"])
-    for pr in report["budget_paired"]:
+    print("budgets, chi-square:", report.get("budget_chi2"), " look-aheads:", report.get("look_ahead_chi2"))
+    for pr in report.get("budget_paired", []):
         print(f"  {pr['a']} vs {pr['b']}: {pr['difference']:+.3f} (McNemar p = {pr['mcnemar_p']:.3f}, n = {pr['n']})")
 
 
