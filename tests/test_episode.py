@@ -9,7 +9,7 @@ from agents.fixed import FixedAgent
 from dgbench.agent import Agent, MetaParams
 from dgbench.grasps import load_grasps
 from dgbench.obstacle import Obstacle
-from dgbench.pipeline.clock import COST_MODEL
+from dgbench.pipeline.clock import COST_MODEL, CostModel
 from dgbench.pipeline.episode import EpisodeConfig, run_episode
 from dgbench.scenario import Trial
 from dgbench.setups import HOME
@@ -86,13 +86,15 @@ def test_a_plan_that_cannot_finish_in_its_budget_fails_charges_all_of_it_and_wai
 
 
 def test_an_iteration_charged_over_several_frames_starts_the_next_on_the_first_frame_after_it():
-    budget = 2000 * COST_MODEL.collision_check  # far more than a frame when the plan fails
-    r = run_episode("test", blocked(), Always(0.0, budget), "always", GRASPS["tomato_soup_can"], EpisodeConfig(time_cap=4.0))
-    long = [(a, b) for a, b in zip(r.iterations, r.iterations[1:]) if a.charged > 2 * FRAME]
-    assert long, "no iteration was charged over several frames"
-    for a, b in long:
-        assert b.sim_time == pytest.approx(_next_start(a), abs=1e-9) or r.trial.outcome == "success"
-        assert b.sim_time - a.sim_time >= a.charged
+    # a cost model whose agent decision alone is 0.2 s (3.2 frames): every iteration spans several
+    slow = CostModel(name="test-slow-agent", agent_decision=0.2)
+    r = run_episode("test", blocked(), Always(0.0, 0.001), "always", GRASPS["tomato_soup_can"],
+                    EpisodeConfig(cost=slow, time_cap=3.0))
+    assert len(r.iterations) > 5
+    for a, b in zip(r.iterations, r.iterations[1:]):
+        assert a.charged > 3 * FRAME
+        assert b.sim_time == pytest.approx(_next_start(a), abs=1e-9)
+        assert b.sim_time - a.sim_time == pytest.approx(4 * FRAME, abs=1e-9)  # 3.2 frames, then on to the 4th
 
 
 class Raises(Agent):
