@@ -129,7 +129,7 @@ def draw(report: dict, path: Path) -> None:
     panels = [p for p in (("budget_sweep", "time_budget", "time budget T_T (s)", f"T_L = {FIXED_LOOK_AHEAD:g} s"),
                           ("look_ahead_sweep", "look_ahead", "look-ahead T_L (s)", f"T_T = {FIXED_BUDGET:g} s"))
               if report[p[0]]]
-    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.6), sharey=True, squeeze=False)
+    fig, axes = plt.subplots(1, len(panels), figsize=(max(6.5, 5 * len(panels)), 3.6), sharey=True, squeeze=False)
     axes = axes[0]
     for ax, (key, x, xlabel, title) in zip(axes, panels):
         rows = report[key]
@@ -144,7 +144,7 @@ def draw(report: dict, path: Path) -> None:
         ax.set_title(title)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("success rate (95 % Wilson interval)")
-    fig.suptitle(f"{report['setup']}: fixed pairs, {report['trials']} trials per point (the paper's Fig. 5 protocol)")
+    fig.suptitle(f"{report['setup']}: fixed pairs, {report['trials']} trials per point (the paper's Fig. 5 protocol)", fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=80)
