@@ -148,6 +148,23 @@ def execute_grasp(world: World, robot, local_grasp: np.ndarray, estimated_pose: 
     raise ValueError(f"unknown grasp model {model!r}; expected one of {MODELS}")
 
 
+def _step(world: World, on_frame) -> bool:
+    """One physics step of the grasp: False on an unwanted contact; the frame's perception."""
+    world.step(1)
+    if unwanted_contact(world):
+        return False
+    if world.steps % STEPS_PER_FRAME == 0:
+        on_frame()
+    return True
+
+
+def _lift_ended(world: World, robot, grasp_time, steps: int) -> GraspOutcome:
+    """The lift ran to its end under physics: success if lifted and held, else a failure."""
+    if world.target_height() > LIFT_SUCCESS and held(world):
+        return GraspOutcome("success", grasp_time, steps)
+    return _after_failure(world, robot, steps)
+
+
 def _after_failure(world: World, robot, steps: int) -> GraspOutcome:
     """A failed grasp: open, back to the default solver; knocked over if the target lies."""
     robot.gripper.open()
@@ -164,21 +181,16 @@ def _full(world: World, robot, local_grasp, estimated_pose, on_frame) -> GraspOu
     grasp_time, steps = None, 0
     while True:
         phase = g.step(w.time + PHYSICS_DT)
-        w.step(1)
         steps += 1
-        if unwanted_contact(w):
+        if not _step(w, on_frame):
             return GraspOutcome("collision", None, steps)
-        if w.steps % STEPS_PER_FRAME == 0:
-            on_frame()
         if phase == "lift" and grasp_time is None and w.target_height() > LIFT_SUCCESS:
             grasp_time = w.time
         if phase == "done":
             break
         if phase in ("approach", "close") and w.target_knocked_over():
             return GraspOutcome("knocked_over", None, steps)
-    if w.target_height() > LIFT_SUCCESS and held(w):
-        return GraspOutcome("success", grasp_time, steps)
-    return _after_failure(w, robot, steps)
+    return _lift_ended(w, robot, grasp_time, steps)
 
 
 def _fast(world: World, robot, local_grasp, estimated_pose, on_frame) -> GraspOutcome:
@@ -196,12 +208,9 @@ def _fast(world: World, robot, local_grasp, estimated_pose, on_frame) -> GraspOu
         if touched or phase != "approach" or steps % CONTROL_EVERY == 0:
             g.step(t)
         solver.set(CONTACT_SOLVER_ITERATIONS if touched or phase == "lift" else FAST_SOLVER_ITERATIONS)
-        w.step(1)
         steps += 1
-        if unwanted_contact(w):
+        if not _step(w, on_frame):
             return GraspOutcome("collision", None, steps)
-        if w.steps % STEPS_PER_FRAME == 0:
-            on_frame()
         if not touched:
             touched = _touching(w)
         if phase == "lift":
@@ -219,9 +228,7 @@ def _fast(world: World, robot, local_grasp, estimated_pose, on_frame) -> GraspOu
             break
         if phase in ("approach", "close") and target.knocked_over():
             return GraspOutcome("knocked_over", None, steps)
-    if w.target_height() > LIFT_SUCCESS and held(w):
-        return GraspOutcome("success", grasp_time, steps)
-    return _after_failure(w, robot, steps)
+    return _lift_ended(w, robot, grasp_time, steps)
 
 
 def _carry(world: World, robot, g: GraspExecution, carried: tuple, target, grasp_time, steps) -> GraspOutcome:
