@@ -211,7 +211,10 @@ def _warn_numerics() -> None:
 @click.option("--param", "params", multiple=True, metavar="K=V", help="Agent parameter, repeatable.")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), default=Path("results"), show_default=True)
 @click.option("--scenarios", "scenarios", type=click.Path(path_type=Path), default=None, help="Scenario folder (default: the frozen suites).")
-def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenarios) -> None:
+@click.option("--iterations", type=click.Choice(["full", "sample", "none"]), default="full", show_default=True,
+              help="Iteration rows written: every trial's, the first 50 trials' (sample), or none. Trial rows are the "
+                   "same; dgbench trace reruns a trial whose iterations are not stored.")
+def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenarios, iterations) -> None:
     """Runs an agent on a setup's frozen trials; resumes where a previous run stopped."""
     import os
 
@@ -231,9 +234,9 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
     n = min(trials or len(suite.trials), len(suite.trials))
     workers = workers or os.cpu_count() or 1
     rs = RunSpec(setup, agent_spec, dict(spec.params), spec.label, clock, str(scenarios) if scenarios else None,
-                 benchmark_version(suite.checksum, profile(cost).version), cost=cost)
+                 benchmark_version(suite.checksum, profile(cost).version), cost=cost, iterations=iterations)
     console.print(f"[bold]{spec.label}[/] on [bold]{setup}[/]: {n} trials, {workers} workers, {clock} clock, "
-                  f"{cost} cost profile ({spec.origin})")
+                  f"{cost} cost profile, iterations {iterations} ({spec.origin})")
     _warn_numerics()
     t0 = time.perf_counter()
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
@@ -338,6 +341,23 @@ def diff(a, b, ignore, iterations) -> None:
         _fail(f"the runs differ ({what} compared)", 1)
 
 
+def _trace_of(run: Path, trial_id: int):
+    """The stored trace, or, where the run kept no iteration rows of the trial, a rerun of it
+    (checked against the stored trial row)."""
+    from .rerun import rerun
+    from .trace import IterationsNotStored, Trace, load_trace
+
+    try:
+        return load_trace(run, trial_id)
+    except IterationsNotStored as e:
+        with console.status(f"{e}; rerunning trial {trial_id} (a worker starts: some seconds)"):
+            out = rerun(run, [trial_id])[0]
+        console.print(f"{run}: trial {trial_id} rerun: its trial row equals the stored one")
+        from .results import one_run_file
+
+        return Trace(one_run_file(run), out.row.to_dict(), [r.to_dict() for r in out.iterations])
+
+
 @main.command()
 @click.argument("runs", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--trial", "trial_id", type=click.IntRange(min=0), required=True, help="The trial id (within the setup's suite).")
@@ -349,10 +369,10 @@ def trace(runs, trial_id, out) -> None:
     E.g. dgbench trace results/household/grid_search.parquet results/household/online_ik.parquet --trial 3
     """
     from .results import ResultsError
-    from .trace import draw_trace, load_trace
+    from .trace import draw_trace
 
     try:
-        traces = [load_trace(r, trial_id) for r in runs]
+        traces = [_trace_of(r, trial_id) for r in runs]
     except ResultsError as e:
         _fail(str(e))
     setups = sorted({t.trial["setup"] for t in traces})

@@ -23,7 +23,7 @@ import os
 import re
 import time
 import uuid
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Iterable, Mapping
 
@@ -40,6 +40,8 @@ TRIALS_SUFFIX = ".parquet"
 ITERATIONS_SUFFIX = ".iterations.parquet"
 RUN_SUFFIX = ".run.json"
 PARTS_SUFFIX = ".parts"
+ITERATION_POLICIES = ("full", "sample", "none")  # which trials' iteration rows a run writes
+SAMPLE_TRIALS = 50  # "sample": the first 50 trials of the suite (a reference set for tests and trace)
 _NAME = re.compile(r"^[A-Za-z0-9_+\-][A-Za-z0-9_.+=\-]*$")  # `=` appears in agent labels (fixed_look_ahead=2_...)
 
 
@@ -178,6 +180,9 @@ class RunMeta:
     n_trials: int
     dgbench_version: str = __version__
     numerics: str = ""  # numerics.fingerprint() of the run's processes ("" in runs made before it existed)
+    cost: str = ""  # the cost profile's name ("" in runs made before it was recorded: see benchmark_version)
+    agent_params: dict = field(default_factory=dict)  # the agent's converted parameters, for a rerun
+    iterations: str = "full"  # ITERATION_POLICIES, or "mixed" when resumed under another policy
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=1, sort_keys=True) + "\n"
@@ -189,6 +194,18 @@ class RunMeta:
             return cls(**{f.name: d[f.name] for f in fields(cls) if f.name in d})
         except (ValueError, TypeError, KeyError) as e:
             raise ResultsError(f"{source}: not a valid run file: {e}") from e
+
+
+def keeps_iterations(policy: str, trial_id: int) -> bool:
+    """Whether a run under `policy` stores trial `trial_id`'s iteration rows. The rows left out
+    are regenerable bit for bit from the trial's seed (``dgbench trace`` reruns such a trial)."""
+    if policy == "full":
+        return True
+    if policy == "sample":
+        return trial_id < SAMPLE_TRIALS
+    if policy == "none":
+        return False
+    raise ValueError(f"iterations policy {policy!r}: one of {', '.join(ITERATION_POLICIES)}")
 
 
 # ---------------------------------------------------------------- tables and validation

@@ -25,7 +25,7 @@ from typing import Protocol
 
 from . import __version__
 from .numerics import fingerprint
-from .results import IterationRow, ResultStore, RunMeta, TrialRow
+from .results import ITERATION_POLICIES, IterationRow, ResultStore, RunMeta, TrialRow, keeps_iterations
 
 BATCH_SECONDS = 2.0  # flush finished trials to disk at least this often
 BATCH_TRIALS = 25
@@ -44,6 +44,11 @@ class RunSpec:
     benchmark_version: str = ""
     numerics: str = ""  # the driver's numerics.fingerprint(); a worker with other numerics refuses to start
     cost: str = "paper"  # the virtual clock's cost profile (clock.PROFILES)
+    iterations: str = "full"  # which trials' iteration rows are stored (results.ITERATION_POLICIES); rows are the same
+
+    def __post_init__(self):
+        if self.iterations not in ITERATION_POLICIES:
+            raise ValueError(f"iterations={self.iterations!r}: one of {', '.join(ITERATION_POLICIES)}")
 
 
 @dataclass(frozen=True)
@@ -213,7 +218,7 @@ def run(spec: RunSpec, n_trials: int, out_dir: str, executor: Executor, on_resul
     consolidated store."""
     spec = replace(spec, numerics=spec.numerics or fingerprint())
     meta = RunMeta(spec.setup, spec.agent_label, spec.benchmark_version, spec.clock, _spec_text(spec), n_trials,
-                   __version__, spec.numerics)
+                   __version__, spec.numerics, spec.cost, dict(spec.agent_params), spec.iterations)
     store = ResultStore(out_dir, spec.setup, spec.agent_label, meta)
     old = store.read_meta()
     if old is not None and old.benchmark_version != spec.benchmark_version:
@@ -228,7 +233,10 @@ def run(spec: RunSpec, n_trials: int, out_dir: str, executor: Executor, on_resul
             f"this process has {spec.numerics}: their rows may differ in the last bits, so they are not mixed; "
             "move them away or pass another --out"
         )
-    store.write_meta(meta if old is None or old.n_trials < n_trials or not done else old)
+    if old is not None and done:
+        policy = old.iterations if old.iterations == spec.iterations else "mixed"
+        meta = replace(old if old.n_trials >= n_trials else meta, iterations=policy)
+    store.write_meta(meta)
     todo = [k for k in range(n_trials) if k not in done]
     resumed = len([k for k in done if k < n_trials])
     progress = RunProgress(done=resumed, resumed=resumed, total=n_trials)
@@ -238,7 +246,8 @@ def run(spec: RunSpec, n_trials: int, out_dir: str, executor: Executor, on_resul
     def flush():
         nonlocal batch, last
         if batch:
-            store.append([o.row for o in batch], [r for o in batch for r in o.iterations])
+            store.append([o.row for o in batch],
+                         [r for o in batch if keeps_iterations(spec.iterations, o.trial_id) for r in o.iterations])
             batch = []
         last = time.monotonic()
 

@@ -30,20 +30,27 @@ class Trace:
         return f"{self.trial['agent']} ({self.run.parent.name})"
 
 
+class IterationsNotStored(ResultsError):
+    """The run keeps no iteration rows for this trial (``--iterations sample|none``): rerun it."""
+
+
 def load_trace(run: str | Path, trial_id: int) -> Trace:
-    """Trial `trial_id` of the run file `run`, with its iterations, or a ResultsError that says why not."""
+    """Trial `trial_id` of the run file `run`, with its iterations, or a ResultsError that says why not
+    (IterationsNotStored where the run did not keep them)."""
     run = one_run_file(run)
     rows = [r for r in read_table(run, TRIAL_SCHEMA).to_pylist() if r["trial_id"] == trial_id]
     if not rows:
         raise ResultsError(f"{run}: has no trial {trial_id}")
     it_path = iterations_path_for(run)
     if not it_path.exists():
-        raise ResultsError(f"{run}: no iteration table beside it ({it_path.name})")
+        raise IterationsNotStored(f"{run}: no iteration table beside it ({it_path.name})")
     try:  # read only this trial's rows: a random agent's table holds hundreds of thousands
         table = pq.read_table(it_path, filters=[("trial_id", "=", trial_id)])
     except Exception as e:  # pyarrow raises several types for a damaged file
         raise ResultsError(f"{it_path}: cannot read parquet: {e}") from e
     iterations = sorted(conform(table, ITERATION_SCHEMA, it_path).to_pylist(), key=lambda r: r["iteration"])
+    if not iterations and rows[0]["iterations"]:
+        raise IterationsNotStored(f"{it_path}: holds no iteration rows of trial {trial_id}")
     if len(iterations) != rows[0]["iterations"]:
         raise ResultsError(f"{it_path}: trial {trial_id} has {len(iterations)} iteration rows, its trial row says "
                            f"{rows[0]['iterations']}")

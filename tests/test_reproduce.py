@@ -56,6 +56,8 @@ def _compare(trial_ids: list[int]) -> None:
         got, want = out.row.to_dict(), want_trials[out.trial_id]
         differ = {k: (got[k], want[k]) for k in want if not same_value(got[k], want[k])}
         assert not differ, f"trial {out.trial_id}: {differ}"
+        if out.trial_id not in want_iters and meta.iterations != "full":
+            continue  # the run did not store this trial's iterations (--iterations sample)
         rows = [r.to_dict() for r in out.iterations]
         wanted = sorted(want_iters.get(out.trial_id, []), key=lambda r: r["iteration"])
         assert len(rows) == len(wanted), f"trial {out.trial_id}: {len(rows)} iterations, {len(wanted)} stored"
@@ -65,8 +67,11 @@ def _compare(trial_ids: list[int]) -> None:
 
 
 def _shortest(n: int = 3) -> list[int]:
-    """The reference run's n shortest episodes (by simulated time), chosen from its rows."""
-    rows = sorted(read_trials(REFERENCE).to_pylist(), key=lambda r: (r["episode_time"], r["trial_id"]))
+    """The reference run's n shortest episodes (by simulated time) among those whose iteration
+    rows it stored, chosen from its rows."""
+    stored = set(read_iterations(REFERENCE).column("trial_id").to_pylist())
+    rows = sorted((r for r in read_trials(REFERENCE).to_pylist() if r["trial_id"] in stored),
+                  key=lambda r: (r["episode_time"], r["trial_id"]))
     return [r["trial_id"] for r in rows[:n]]
 
 

@@ -5,8 +5,10 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
+import pyarrow as pa
 import pytest
 
 from dgbench.pipeline.clock import COST_MODEL
@@ -84,3 +86,44 @@ def test_agent_from_a_file_runs_in_workers(tmp_path):
         os.chdir(cwd)
     trials, _ = rows(tmp_path, "heuristic")
     assert len(trials) == 1 and trials[0]["outcome"] != "error", trials
+
+
+def test_iteration_policies_keep_the_trial_rows_and_only_their_iterations(reference, tmp_path, monkeypatch):
+    import dgbench.results
+
+    from dgbench.results import read_run_meta
+
+    monkeypatch.setattr(dgbench.results, "SAMPLE_TRIALS", 1)  # "sample" keeps trial 0 only
+    ref_trials, ref_iterations = reference
+    for policy, kept in (("sample", {0}), ("none", set())):
+        out = tmp_path / policy
+        run(replace(spec(), iterations=policy), N, str(out), LocalPool(1))
+        trials, iterations = rows(out)
+        assert trials == ref_trials
+        assert iterations == [r for r in ref_iterations if r["trial_id"] in kept]
+        assert read_run_meta(out / SETUP / "fixed.parquet").iterations == policy
+    run(spec(), N + 1, str(tmp_path / "none"), LocalPool(1))  # resumed under another policy
+    assert read_run_meta(tmp_path / "none" / SETUP / "fixed.parquet").iterations == "mixed"
+    with pytest.raises(ValueError, match="iterations"):
+        replace(spec(), iterations="some")
+
+
+def test_a_trial_whose_iterations_are_not_stored_reruns_to_the_same_rows(reference, tmp_path):
+    import pyarrow.parquet as pq
+
+    from dgbench.rerun import rerun
+    from dgbench.results import ResultsError
+
+    run(replace(spec(), iterations="none"), N, str(tmp_path), LocalPool(1))
+    path = tmp_path / SETUP / "fixed.parquet"
+    out = rerun(path, [1])[0]
+    ref_trials, ref_iterations = reference
+    assert out.row.to_dict() == ref_trials[1]
+    assert [r.to_dict() for r in out.iterations] == [r for r in ref_iterations if r["trial_id"] == 1]
+    table = pq.read_table(path)  # a stored row that this code does not reproduce is refused, by column
+    times = table.column("episode_time").to_pylist()
+    times[1] += 1.0
+    pq.write_table(table.set_column(table.schema.get_field_index("episode_time"), "episode_time",
+                                    pa.array(times, pa.float64())), path)
+    with pytest.raises(ResultsError, match="episode_time"):
+        rerun(path, [1])

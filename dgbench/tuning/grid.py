@@ -45,9 +45,10 @@ RUNS = "runs"
 
 def pair_run_spec(setup: str, look_ahead: float, time_budget: float, version: str, clock: str = "virtual",
                   scenarios_dir: str | None = None) -> RunSpec:
-    """The RunSpec `dgbench run --agent fixed` builds for this pair (same label, same rows)."""
+    """The RunSpec `dgbench run --agent fixed --iterations none` builds for this pair (same label, same
+    rows; a tuning run stores no iteration rows: `dgbench trace` reruns a trial it is asked about)."""
     agent = prepare_agent("fixed", {"look_ahead": float(look_ahead), "time_budget": float(time_budget)}, check=False)
-    return RunSpec(setup, "fixed", dict(agent.params), agent.label, clock, scenarios_dir, version)
+    return RunSpec(setup, "fixed", dict(agent.params), agent.label, clock, scenarios_dir, version, iterations="none")
 
 
 def suite_version(setup: str, scenarios_dir: str | None = None) -> str:
