@@ -385,6 +385,43 @@ def trace(runs, trial_id, out) -> None:
                       + (f", grasped at {tr['grasp_time']:.2f} s" if tr["success"] else ""))
     console.print(f"wrote {path}")
 
+@main.command()
+@click.argument("run", type=click.Path(path_type=Path))
+@click.option("--trial", "trial_id", type=click.IntRange(min=0), required=True, help="The trial id (within the setup's suite).")
+@click.option("--out", type=click.Path(path_type=Path), default=None,
+              help="GIF to write (default: replay_<setup>_<agent>_<trial>.gif in the current folder).")
+@click.option("--size", type=(int, int), default=(480, 360), show_default=True, help="Width and height in pixels.")
+@click.option("--every", type=click.IntRange(min=1), default=2, show_default=True,
+              help="Render every n-th camera frame (16 Hz / n; the GIF plays in simulated time).")
+def replay(run, trial_id, out, size, every) -> None:
+    """Reruns one trial of a run headless and renders it as a GIF: the scene, the predicted pose,
+    the planned path and the meta-parameters of each iteration.
+
+    E.g. dgbench replay results/cluttered_household/grid_search.parquet --trial 3 --out episode.gif
+    """
+    from .replay import ReplayOptions, replay as replay_trial
+    from .results import ResultsError
+
+    try:
+        options = ReplayOptions(size[0], size[1], every)
+    except ValueError as e:
+        _fail(str(e))
+    if out is None:
+        out = Path(f"replay_{run.parent.name}_{run.name.removesuffix('.parquet')}_{trial_id}.gif")
+    t0 = time.perf_counter()
+    try:
+        with console.status(f"rerunning and rendering trial {trial_id} of {run} (a worker starts, then about a second "
+                            "per simulated second)"):
+            result = replay_trial(run, trial_id, out, options)
+    except ResultsError as e:
+        _fail(str(e))
+    tr = result.trial
+    console.print(f"trial {trial_id}: {tr['outcome']}" + (f" at {tr['grasp_time']:.2f} s" if tr["success"] else "")
+                  + f"; the rerun's trial row equals the stored one")
+    console.print(f"wrote {result.path} ({result.frames} frames, {result.path.stat().st_size / 1e6:.2f} MB, "
+                  f"{time.perf_counter() - t0:.0f} s)")
+
+
 # ---------------------------------------------------------------- learned components
 
 

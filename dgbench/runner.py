@@ -120,7 +120,7 @@ def _init(spec: RunSpec) -> None:
         _INIT_ERROR = f"{type(e).__name__}: {e}"
 
 
-def _episode_in_child(w: _Worker, trial_id: int) -> TrialOutput:
+def _episode_in_child(w: _Worker, trial_id: int, observer=None) -> TrialOutput:
     from .pipeline.episode import run_episode
     from .pipeline.motion_planner import seed_ompl
     from .seeding import derive_seed
@@ -128,7 +128,7 @@ def _episode_in_child(w: _Worker, trial_id: int) -> TrialOutput:
     trial = w.scenario.trials[trial_id]
     seed_ompl(derive_seed(trial.seed, "planner"))
     result = run_episode(w.spec.setup, trial, w.agent, w.spec.agent_label, w.grasps[trial.object], w.config,
-                         prebuilt=w.prebuilt)
+                         prebuilt=w.prebuilt, observer=observer)
     return TrialOutput(trial_id, result.trial, result.iterations)
 
 
@@ -156,6 +156,12 @@ def _die_with_parent() -> None:
 
 def run_trial(trial_id: int) -> TrialOutput:
     """In a worker: fork, run the episode in the child, read its result through a pipe."""
+    return _forked(_episode_in_child, trial_id)
+
+
+def _forked(episode: Callable[..., TrialOutput], trial_id: int, *args) -> TrialOutput:
+    """In a worker: ``episode(worker, trial_id, *args)`` in a forked child, its result read back
+    through a pipe (an error row if the child raised or died)."""
     if _INIT_ERROR is not None:
         raise WorkerStartError(f"a worker could not start: {_INIT_ERROR}")
     w = _WORKER
@@ -166,7 +172,7 @@ def run_trial(trial_id: int) -> TrialOutput:
         _die_with_parent()
         os.close(r)
         try:
-            out = _episode_in_child(w, trial_id)
+            out = episode(w, trial_id, *args)
         except BaseException as e:  # a pipeline bug: record it against the trial, loudly
             tb = traceback.format_exc(limit=6)
             out = _error_output(w, trial_id, f"pipeline error {type(e).__name__}: {e}\n{tb}")
@@ -196,6 +202,15 @@ class LocalPool:
         ctx = mp.get_context("spawn")
         with ctx.Pool(self.workers, initializer=_init, initargs=(spec,)) as pool:
             yield from pool.imap_unordered(run_trial, trial_ids, chunksize=1)
+
+
+def run_in_worker(spec: RunSpec, episode: Callable[..., TrialOutput], trial_id: int, *args) -> TrialOutput:
+    """One trial through a worker of its own, as the pool runs it (spawned, forked, OMPL seeded
+    first), with ``episode(worker, trial_id, *args)`` in the child in place of the plain episode:
+    e.g. one that renders as it goes. ``episode`` must be importable (it is pickled by name)."""
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(1, initializer=_init, initargs=(spec,)) as pool:
+        return pool.apply(_forked, (episode, trial_id, *args))
 
 
 # ------------------------------------------------------------------ driver side
@@ -277,4 +292,4 @@ def benchmark_version(scenario_checksum: str, cost_version: str) -> str:
     return f"suite-{scenario_checksum[:12]}.cost-{cost_version}.dgbench-{__version__}"
 
 
-__all__ = ["Executor", "LocalPool", "RunSpec", "TrialOutput", "benchmark_version", "run", "run_trial"]
+__all__ = ["Executor", "LocalPool", "RunSpec", "TrialOutput", "benchmark_version", "run", "run_in_worker", "run_trial"]

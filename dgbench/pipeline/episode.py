@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -130,8 +131,9 @@ class Episode:
 
     def __init__(self, setup: str, trial: Trial, agent_name: str, grasps: tuple[Grasp, ...],
                  config: EpisodeConfig = EpisodeConfig(), predictor: Predictor | None = None,
-                 prebuilt: Prebuilt | None = None):
+                 prebuilt: Prebuilt | None = None, observer: Callable[[Episode], None] | None = None):
         self.setup, self.trial, self.agent_name = setup, trial, agent_name
+        self.observer = observer  # called at every camera frame, grasp included (replay's renderer); reads only
         self.config = config
         self.grasps = grasps
         prebuilt = prebuilt or Prebuilt()
@@ -307,6 +309,8 @@ class Episode:
     def _observe_frame(self) -> None:
         pos, quat = self.world.target_pose()
         self.perception.observe(self.world.time, pos, quat)
+        if self.observer is not None:
+            self.observer(self)
 
     def _estimated_pose(self, t: float) -> np.ndarray:
         """The target's current pose for the grasp's tracking: a filter of the last two seconds
@@ -383,12 +387,12 @@ def _quat(T: np.ndarray) -> np.ndarray:
 
 def run_episode(setup: str, trial: Trial, agent: Agent, agent_name: str, grasps: tuple[Grasp, ...],
                 config: EpisodeConfig = EpisodeConfig(), predictor: Predictor | None = None,
-                prebuilt: Prebuilt | None = None) -> EpisodeResult:
+                prebuilt: Prebuilt | None = None, observer: Callable[[Episode], None] | None = None) -> EpisodeResult:
     """Drive one episode with an agent in this process: ``reset``, then ``act``/``step`` to the end.
 
     Only what the agent's own ``reset``/``act`` raise is its error (named, the run goes on);
     anything raised inside the episode is the pipeline's and propagates."""
-    episode = Episode(setup, trial, agent_name, grasps, config, predictor, prebuilt)
+    episode = Episode(setup, trial, agent_name, grasps, config, predictor, prebuilt, observer)
     obs = episode.reset()
     try:
         agent.reset(episode.info)

@@ -17,7 +17,8 @@ from ..scenario import Trial
 from .world import World
 
 
-def _camera(world: World, width: int, height: int):
+def camera(world: World, width: int, height: int, distance: float = 2.3):
+    """(view, projection) matrices of the picture's camera, fixed by the trial's path."""
     pts = world.trajectory.points
     centre = pts.mean(axis=0) / 2  # between the base and the path
     centre[2] = 0.1
@@ -25,12 +26,13 @@ def _camera(world: World, width: int, height: int):
     # from high behind the robot, a little to the side: the arm in front, the path beyond it,
     # seen from above the shelves
     yaw = float(np.degrees(np.arctan2(mid[1], mid[0]))) - 90 - 20
-    view = p.computeViewMatrixFromYawPitchRoll(centre.tolist(), 2.3, yaw, -62, 0, 2, physicsClientId=world.client)
+    view = p.computeViewMatrixFromYawPitchRoll(centre.tolist(), distance, yaw, -62, 0, 2, physicsClientId=world.client)
     proj = p.computeProjectionMatrixFOV(50, width / height, 0.05, 10, physicsClientId=world.client)
     return view, proj
 
 
-def _project(points: np.ndarray, view, proj, width: int, height: int) -> np.ndarray:
+def project(points: np.ndarray, view, proj, width: int, height: int) -> np.ndarray:
+    """World points (n, 3) to pixel coordinates (n, 2) of the camera (view, proj)."""
     v = np.array(view).reshape(4, 4).T  # PyBullet matrices are column-major
     pr = np.array(proj).reshape(4, 4).T
     h = np.column_stack([points, np.ones(len(points))]) @ (pr @ v).T
@@ -43,7 +45,7 @@ GRIPPER_RGBA = (0.25, 0.25, 0.28, 1.0)
 OBSTACLE_RGBA = (0.62, 0.48, 0.34, 1.0)
 
 
-def _paint(world: World) -> None:
+def paint(world: World) -> None:
     """Colours for a readable picture (the collision meshes carry none)."""
     c, body = world.client, world.robot.body
     gripper = set(world.robot.gripper.link_ids)
@@ -53,24 +55,37 @@ def _paint(world: World) -> None:
         p.changeVisualShape(o, -1, rgbaColor=OBSTACLE_RGBA, physicsClientId=c)
 
 
-def render_world(world: World, width: int = 960, height: int = 720, title: str | None = None) -> Image.Image:
-    _paint(world)
-    view, proj = _camera(world, width, height)
+def snapshot(world: World, width: int, height: int, view, proj) -> Image.Image:
+    """What the camera sees now (software renderer: works in DIRECT mode)."""
     _, _, rgb, _, _ = p.getCameraImage(
         width, height, view, proj, renderer=p.ER_TINY_RENDERER, lightDirection=[0.4, -0.3, 1.0],
         lightAmbientCoeff=0.6, lightDiffuseCoeff=0.5, lightSpecularCoeff=0.1, shadow=0, physicsClientId=world.client,
     )
-    img = Image.fromarray(np.asarray(rgb, dtype=np.uint8).reshape(height, width, 4)[:, :, :3])
-    draw = ImageDraw.Draw(img)
+    return Image.fromarray(np.asarray(rgb, dtype=np.uint8).reshape(height, width, 4)[:, :, :3])
+
+
+def draw_conveyor_path(draw: ImageDraw.ImageDraw, world: World, view, proj, width: int, height: int,
+                       line: int = 3) -> None:
+    """The trajectory's path, red, with an arrow at its end and a green dot at its start."""
     path = world.trajectory.points[:: max(1, len(world.trajectory.points) // 400)]
-    xy = _project(path, view, proj, width, height)
-    draw.line([tuple(q) for q in xy], fill=(220, 30, 30), width=3)
+    xy = project(path, view, proj, width, height)
+    draw.line([tuple(q) for q in xy], fill=(220, 30, 30), width=line)
     a, b = xy[-8], xy[-1]
     d = (b - a) / (np.linalg.norm(b - a) + 1e-9)
     n = np.array([-d[1], d[0]])
-    draw.polygon([tuple(b + d * 12), tuple(b + n * 7), tuple(b - n * 7)], fill=(220, 30, 30))
+    k = 4 * line
+    draw.polygon([tuple(b + d * k), tuple(b + n * k * 0.6), tuple(b - n * k * 0.6)], fill=(220, 30, 30))
     s = xy[0]
-    draw.ellipse([s[0] - 6, s[1] - 6, s[0] + 6, s[1] + 6], fill=(30, 170, 60))
+    r = 2 * line
+    draw.ellipse([s[0] - r, s[1] - r, s[0] + r, s[1] + r], fill=(30, 170, 60))
+
+
+def render_world(world: World, width: int = 960, height: int = 720, title: str | None = None) -> Image.Image:
+    paint(world)
+    view, proj = camera(world, width, height)
+    img = snapshot(world, width, height, view, proj)
+    draw = ImageDraw.Draw(img)
+    draw_conveyor_path(draw, world, view, proj, width, height)
     if title:
         draw.rectangle([0, 0, width, 26], fill=(255, 255, 255))
         draw.text((8, 7), title, fill=(0, 0, 0))
