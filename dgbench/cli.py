@@ -641,20 +641,34 @@ _tune_force = click.option("--force", is_flag=True, help="Replace a tuned file m
               help="Best-pair file (default: dgbench/data/tuned/grid_search.json).")
 @_tune_scenarios
 @_tune_force
-def tune_grid(setup, values, trials, workers, out_dir, tuned_path, scenarios, force) -> None:
-    """Evaluates values x values fixed pairs through the runner (resumable); parquet, heatmaps, best pair."""
+@click.option("--refine", is_flag=True,
+              help="Second stage: a finer grid at half the step around the coarse grid's best pair (grid.parquet in --out).")
+@click.option("--fine", type=click.IntRange(min=2), default=5, show_default=True, help="--refine's values per axis.")
+def tune_grid(setup, values, trials, workers, out_dir, tuned_path, scenarios, force, refine, fine) -> None:
+    """Evaluates values x values fixed pairs through the runner (resumable); parquet, heatmaps, best pair;
+    with --refine, a finer grid around the best pair, re-using the stored neighbours."""
     import os
 
-    from .tuning.grid import GridSpec, run_grid, to_tuned
-    from .tuning.tuned import Protocol
+    from .tuning.grid import GridSpec, protocol, read_grid, run_grid, to_tuned
 
-    spec = GridSpec(setup, values, trials, scenarios_dir=str(scenarios) if scenarios else None)
     out_dir = out_dir or Path("results/tuning/grid") / setup
+    centre = None
+    if refine:
+        try:
+            coarse = [r for r in read_grid(out_dir).to_pylist() if r["best"]][0]
+        except RuntimeError as e:
+            _fail(str(e))
+        if coarse["n_trials"] != trials or coarse["setup"] != setup:
+            _fail(f"{out_dir / 'grid.parquet'} is a grid of {coarse['n_trials']} trials per pair on {coarse['setup']}: "
+                  "refine it with the same --setup and --trials")
+        centre = (coarse["look_ahead"], coarse["time_budget"])
+    spec = GridSpec(setup, values, trials, scenarios_dir=str(scenarios) if scenarios else None, centre=centre, fine=fine)
     tuned_path = tuned_path or _tuned_default("grid_search")
-    _may_replace(tuned_path, Protocol(trials=trials, values=values), force)  # before hours of work, not after
+    _may_replace(tuned_path, protocol(spec), force)  # before hours of work, not after
     workers = workers or os.cpu_count() or 1
     n = len(spec.pairs())
-    console.print(f"[bold]grid search[/] on [bold]{setup}[/]: {n} pairs x {trials} trials, {workers} workers, "
+    stage = "" if centre is None else f" (second stage, around T_L={centre[0]:g} s, T_T={centre[1]:g} s)"
+    console.print(f"[bold]grid search[/]{stage} on [bold]{setup}[/]: {n} pairs x {trials} trials, {workers} workers, "
                   f"runs in {out_dir / 'runs'}")
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                   TimeElapsedColumn(), TimeRemainingColumn(), console=console) as bar:
@@ -673,7 +687,22 @@ def tune_grid(setup, values, trials, workers, out_dir, tuned_path, scenarios, fo
         except (RuntimeError, ScenarioError) as e:
             _fail(str(e))
     console.print(f"wrote {result.summary_path}, " + ", ".join(str(p) for p in result.heatmaps))
+    _print_neighbours(out_dir / f"{spec.stem}_neighbours.parquet")
     _write_tuned(to_tuned(spec, result, out_dir), tuned_path, force)
+
+
+def _print_neighbours(path: Path) -> None:
+    import pyarrow.parquet as pq
+
+    table = Table(title=f"the best pair against its neighbours, paired on the same trials ({path})")
+    for col in ("T_L", "T_T", "n", "neighbour", "best", "b", "c", "McNemar p"):
+        table.add_column(col, justify="right")
+    for r in pq.read_table(path).to_pylist():
+        table.add_row(f"{r['look_ahead']:g}", f"{r['time_budget']:g}", str(r["n_trials"]), f"{r['success_rate']:.3f}",
+                      f"{r['best_success_rate']:.3f}", str(r["b"]), str(r["c"]),
+                      f"[bold]{r['mcnemar_p']:.3g}[/]" if r["mcnemar_p"] < 0.05 else f"{r['mcnemar_p']:.3g}")
+    console.print(table)
+    console.print("[dim]b: trials the best pair grasped and the neighbour did not; c: the reverse[/]")
 
 
 @tune.command("bo")

@@ -15,7 +15,8 @@ from dgbench.agent import AgentError, MetaParams, make_agent, prepare_agent
 from dgbench.scenario import Scenario, save
 from dgbench.suites import load_setup
 from dgbench.tuning import tuned as tf
-from dgbench.tuning.grid import GRID_FILE, HEATMAPS, GridSpec, PairScore, best, grid_values, run_grid
+from dgbench.tuning.grid import HEATMAPS, GridSpec, PairScore, best, fine_values, grid_values, neighbour_tests, run_grid, scores_table
+from dgbench.tuning.grid import protocol as grid_protocol
 from dgbench.tuning.grid import to_tuned as grid_tuned
 
 SETUP = "blocks_3_6"
@@ -113,6 +114,40 @@ def test_grid_values_are_evenly_spaced_and_hold_the_papers_pair():
     assert grid_values(2) == ((4, 8), (2, 4))
 
 
+def test_the_second_stage_halves_the_step_around_the_best_pair_and_reaches_its_neighbours():
+    assert fine_values((2.0, 1.0), 8, 5) == ((1, 1.5, 2, 2.5, 3), (0.5, 0.75, 1, 1.25, 1.5))
+    assert fine_values((1.0, 0.5), 8, 5) == ((0.5, 1, 1.5, 2), (0.25, 0.5, 0.75, 1))  # inside (0, max]
+    assert fine_values((8.0, 4.0), 8, 3) == ((7.5, 8), (3.75, 4))
+    spec = GridSpec(values=8, trials=200, centre=(2.0, 1.0))
+    assert spec.stem == "grid_fine" and len(spec.pairs()) == 25
+    record_ = grid_protocol(spec)
+    assert record_.refine_pairs == 16 and record_.evaluations == 64 + 16  # 9 of the 25 are coarse pairs
+    assert "then 5 x 5 at half the step" in tf.protocol_text("grid_search", record_)
+
+
+def test_the_best_pair_is_tested_against_its_neighbours_on_the_same_trials(tmp_path):
+    from fake_runs import _trial
+
+    from dgbench.results import OUTCOMES, trials_table, write_parquet
+
+    wins = {(4, 2): [1, 1, 1, 1, 0, 1], (8, 2): [0, 0, 1, 0, 0, 1], (4, 4): [1, 1, 1, 0, 1, 1], (8, 4): [0] * 6}
+    scores = []
+    for (la, tb), ok in wins.items():
+        rows = [dataclasses.replace(_trial(k, "x"), success=bool(v), outcome="success" if v else "collision",
+                                    grasp_time=5.0 if v else None) for k, v in enumerate(ok)]
+        path = tmp_path / f"{la}_{tb}.parquet"
+        write_parquet(trials_table(rows), path)
+        outcomes = {o: 0 for o in OUTCOMES} | {"success": sum(ok), "collision": 6 - sum(ok)}
+        scores.append(dataclasses.replace(score(la, tb, sum(ok) / 6, 5.0), n_trials=6, trials_file=str(path),
+                                          outcomes=outcomes))
+    table = scores_table(SETUP, scores, best(scores))
+    tests = {(r["look_ahead"], r["time_budget"]): r for r in neighbour_tests(table, GridSpec(values=2)).to_pylist()}
+    assert set(tests) == {(8, 2), (4, 4), (8, 4)}  # the best pair (4, 2) and ties broken by grasp time
+    assert (tests[(8, 2)]["b"], tests[(8, 2)]["c"]) == (3, 0)
+    assert (tests[(4, 4)]["b"], tests[(4, 4)]["c"]) == (1, 1) and tests[(4, 4)]["mcnemar_p"] == 1.0
+    assert tests[(8, 4)]["b"] == 5 and tests[(8, 4)]["mcnemar_p"] < 0.07
+
+
 def score(la, tb, rate, gt):
     return PairScore(la, tb, "x", 10, int(rate * 10), rate, 0, 1, gt, None, {}, "v", "virtual", "f")
 
@@ -137,7 +172,7 @@ def test_tiny_grid_writes_parquet_heatmaps_and_a_best_pair_the_agent_reads_and_r
     spec = GridSpec(SETUP, values=2, trials=1, scenarios_dir=str(quick_suite))
     seen = []
     result = run_grid(spec, tmp_path, workers=1, on_progress=seen.append)
-    table = pq.read_table(tmp_path / GRID_FILE)
+    table = pq.read_table(tmp_path / "grid.parquet")
     assert table.num_rows == 4 and sorted(zip(table["look_ahead"].to_pylist(), table["time_budget"].to_pylist())) == [
         (4, 2), (4, 4), (8, 2), (8, 4)]
     assert table["best"].to_pylist().count(True) == 1 and all(n == 1 for n in table["n_trials"].to_pylist())
@@ -158,7 +193,7 @@ def test_tiny_grid_writes_parquet_heatmaps_and_a_best_pair_the_agent_reads_and_r
     again = []
     run_grid(spec, tmp_path, workers=1, on_progress=again.append)
     assert all(p.pair_done == 1 for p in again) and again[0].done == 4
-    assert pq.read_table(tmp_path / GRID_FILE).drop(["trials_file"]).equals(table.drop(["trials_file"]))
+    assert pq.read_table(tmp_path / "grid.parquet").drop(["trials_file"]).equals(table.drop(["trials_file"]))
 
 
 # ---------------------------------------------------------------- BO

@@ -29,13 +29,13 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
+import pyarrow.parquet as pq
 
 from ..agent import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE, prepare_agent
 from ..results import OUTCOMES, ResultStore, read_table, write_parquet
 from ..runner import LocalPool, RunProgress, RunSpec, TrialOutput, benchmark_version, run
 from ..score import wilson_interval
 
-GRID_FILE = "grid.parquet"
 HEATMAPS = {"success_rate": "grid_success_rate.png", "grasp_time_mean": "grid_grasp_time.png"}
 RUNS = "runs"
 
@@ -129,21 +129,33 @@ def best(scores: list[PairScore]) -> PairScore:
 
 @dataclass(frozen=True)
 class GridSpec:
-    """What a grid search evaluates."""
+    """What a grid search evaluates: the coarse grid, or (``centre`` given) its second stage, a
+    ``fine`` x ``fine`` grid at half the coarse step around the coarse grid's best pair, which
+    spans that pair's neighbours and re-uses their stored runs."""
 
     setup: str = "blocks_3_6"
     values: int = 8  # per axis
     trials: int = 2000  # per pair
     clock: str = "virtual"
     scenarios_dir: str | None = None
+    centre: tuple[float, float] | None = None  # stage 2 around this (look-ahead, budget)
+    fine: int = 5  # stage 2's values per axis
 
     def __post_init__(self):
-        if self.values < 1 or self.trials < 1:
-            raise ValueError(f"values={self.values}, trials={self.trials}: both must be at least 1")
+        if self.values < 1 or self.trials < 1 or self.fine < 2:
+            raise ValueError(f"values={self.values}, trials={self.trials}, fine={self.fine}: at least 1, 1 and 2")
+
+    @property
+    def stem(self) -> str:
+        """File names of this stage's summary and heatmaps: grid.parquet or grid_fine.parquet."""
+        return "grid" if self.centre is None else "grid_fine"
 
     def axes(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        """(look-aheads, time budgets): ``k · max / n``, k = 1..n, rounded to the millisecond."""
-        return grid_values(self.values)
+        """(look-aheads, time budgets): ``k · max / n``, k = 1..n, rounded to the millisecond; or
+        stage 2's values around the centre."""
+        if self.centre is None:
+            return grid_values(self.values)
+        return fine_values(self.centre, self.values, self.fine)
 
     def pairs(self) -> list[tuple[float, float]]:
         looks, budgets = self.axes()
@@ -154,6 +166,17 @@ def grid_values(n: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """`n` values evenly spaced over each axis, ending at its maximum."""
     axis = lambda high: tuple(round(high * k / n, 3) for k in range(1, n + 1))  # noqa: E731
     return axis(LOOK_AHEAD_RANGE[1]), axis(TIME_BUDGET_RANGE[1])
+
+
+def fine_values(centre: tuple[float, float], n: int, m: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """`m` values per axis at half the step of an `n`-value grid, centred on `centre`, inside
+    (0, max]: with m = 5 they reach the coarse neighbours on each side."""
+    def axis(c: float, high: float) -> tuple[float, ...]:
+        h = high / n / 2
+        vals = (round(c + h * (k - (m - 1) / 2), 3) for k in range(m))
+        return tuple(v for v in vals if 0.0 < v <= high + 1e-9)
+
+    return axis(centre[0], LOOK_AHEAD_RANGE[1]), axis(centre[1], TIME_BUDGET_RANGE[1])
 
 
 @dataclass(frozen=True)
@@ -238,10 +261,66 @@ def run_grid(spec: GridSpec, out_dir: str | os.PathLike, workers: int,
     chosen = best(scores)
     table = scores_table(spec.setup, scores, chosen)
     out.mkdir(parents=True, exist_ok=True)
-    summary = out / GRID_FILE
+    summary = out / f"{spec.stem}.parquet"
     write_parquet(table, summary)
     pngs = draw_heatmaps(table, spec, out)
+    write_parquet(neighbour_tests(table, spec), out / f"{spec.stem}_neighbours.parquet")
     return GridResult(scores, chosen, table, summary, pngs)
+
+
+def read_grid(out_dir: str | os.PathLike, stem: str = "grid") -> pa.Table:
+    """A finished stage's summary (`run_grid`), or a RuntimeError saying how to make it."""
+    path = Path(out_dir) / f"{stem}.parquet"
+    if not path.exists():
+        raise RuntimeError(f"{path}: no such grid summary; run `dgbench tune grid` (without --refine) first")
+    return pq.read_table(path)
+
+
+# ---------------------------------------------------------------- the best pair against its neighbours
+
+NEIGHBOUR_SCHEMA = pa.schema([
+    pa.field("look_ahead", pa.float64(), False, {"doc": "the neighbour's T_L (s)"}),
+    pa.field("time_budget", pa.float64(), False, {"doc": "the neighbour's T_T (s)"}),
+    pa.field("n_trials", pa.int64(), False, {"doc": "paired trials (the same trial ids)"}),
+    pa.field("success_rate", pa.float64(), False, {"doc": "the neighbour's"}),
+    pa.field("best_success_rate", pa.float64(), False, {"doc": "the best pair's, on the same trials"}),
+    pa.field("b", pa.int64(), False, {"doc": "trials the best pair grasped and the neighbour did not"}),
+    pa.field("c", pa.int64(), False, {"doc": "trials the neighbour grasped and the best pair did not"}),
+    pa.field("mcnemar_p", pa.float64(), False, {"doc": "two-sided exact McNemar p-value"}),
+])
+
+
+def neighbour_tests(table: pa.Table, spec: GridSpec) -> pa.Table:
+    """The chosen pair against each adjacent cell of the grid (8-neighbourhood), paired on the
+    same trials (McNemar's exact test): is the best pair better than what surrounds it, or only
+    the top of a plateau?"""
+    from ..score import mcnemar_exact
+
+    looks, budgets = spec.axes()
+    rows = table.to_pylist()
+    chosen = next(r for r in rows if r["best"])
+    ci, cj = looks.index(chosen["look_ahead"]), budgets.index(chosen["time_budget"])
+
+    def outcomes(r: dict) -> dict[int, bool]:
+        t = read_table(r["trials_file"])
+        ok = dict(zip(t.column("trial_id").to_pylist(), t.column("success").to_pylist()))
+        return {k: v for k, v in ok.items() if k < r["n_trials"]}
+
+    ref = outcomes(chosen)
+    out = []
+    for r in rows:
+        i, j = looks.index(r["look_ahead"]), budgets.index(r["time_budget"])
+        if (i, j) == (ci, cj) or abs(i - ci) > 1 or abs(j - cj) > 1:
+            continue
+        other = outcomes(r)
+        ids = sorted(set(ref) & set(other))
+        b = sum(ref[k] and not other[k] for k in ids)
+        c = sum(other[k] and not ref[k] for k in ids)
+        out.append({"look_ahead": r["look_ahead"], "time_budget": r["time_budget"], "n_trials": len(ids),
+                    "success_rate": sum(other[k] for k in ids) / max(len(ids), 1),
+                    "best_success_rate": sum(ref[k] for k in ids) / max(len(ids), 1),
+                    "b": b, "c": c, "mcnemar_p": mcnemar_exact(b, c)})
+    return pa.Table.from_pylist(out, schema=NEIGHBOUR_SCHEMA)
 
 
 # ---------------------------------------------------------------- heatmaps
@@ -278,12 +357,13 @@ def draw_heatmaps(table: pa.Table, spec: GridSpec, out_dir: Path) -> list[Path]:
         ax.set_xlabel("look-ahead T_L (s)")
         ax.set_ylabel("time budget T_T (s)")
         what = "success rate" if column == "success_rate" else "grasping time (s), successes only"
-        ax.set_title(f"{spec.setup}: {what}\n{spec.trials} trial(s) per pair; best (red) "
+        stage = "" if spec.centre is None else f", finer grid around ({spec.centre[0]:g}, {spec.centre[1]:g})"
+        ax.set_title(f"{spec.setup}: {what}\n{spec.trials} trial(s) per pair{stage}; best (red) "
                      f"T_L={chosen['look_ahead']:g} s, T_T={chosen['time_budget']:g} s", fontsize=9)
         fig.colorbar(image, ax=ax)
         fig.text(0.01, 0.005, chosen["benchmark_version"], fontsize=6, color="grey")
         fig.tight_layout()
-        path = out_dir / name
+        path = out_dir / name.replace("grid", spec.stem, 1)
         fig.savefig(path)
         plt.close(fig)
         paths.append(path)
@@ -295,18 +375,31 @@ def command(spec: GridSpec, out_dir: str | os.PathLike) -> str:
     from .tuned import shown_path
 
     scen = f" --scenarios {spec.scenarios_dir}" if spec.scenarios_dir else ""
-    return f"dgbench tune grid --setup {spec.setup} --values {spec.values} --trials {spec.trials} --out {shown_path(out_dir)}{scen}"
+    refine = "" if spec.centre is None else f" --refine --fine {spec.fine}"
+    return (f"dgbench tune grid --setup {spec.setup} --values {spec.values} --trials {spec.trials}{refine} "
+            f"--out {shown_path(out_dir)}{scen}")
+
+
+def protocol(spec: GridSpec):
+    """The tuned file's protocol record of this grid (stage 2 counts its new pairs only)."""
+    from .tuned import Protocol
+
+    if spec.centre is None:
+        return Protocol(trials=spec.trials, values=spec.values)
+    coarse = set(GridSpec(values=spec.values).pairs())
+    new = [p for p in spec.pairs() if p not in coarse]
+    return Protocol(trials=spec.trials, values=spec.values, refine_values=spec.fine, refine_pairs=len(new))
 
 
 def to_tuned(spec: GridSpec, result: GridResult, out_dir: str | os.PathLike):
     """The tuned-file record of a finished grid (`dgbench.tuning.tuned`)."""
     from .. import __version__
-    from .tuned import Objective, Protocol, Tuned, shown_path
+    from .tuned import Objective, Tuned, shown_path
 
     b = result.best
     return Tuned(
         method="grid_search", setup=spec.setup, look_ahead=b.look_ahead, time_budget=b.time_budget,
         objective=Objective(b.success_rate, b.ci_low, b.ci_high, b.n_trials, b.grasp_time_mean, b.grasp_time_std),
-        protocol=Protocol(trials=spec.trials, values=spec.values), benchmark_version=b.benchmark_version,
+        protocol=protocol(spec), benchmark_version=b.benchmark_version,
         dgbench_version=__version__, clock=spec.clock, command=command(spec, out_dir), summary=shown_path(result.summary_path),
     )

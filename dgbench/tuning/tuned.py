@@ -54,10 +54,14 @@ class Protocol:
     iterations: int | None = None  # bo
     seed: int | None = None  # bo
     initial_design: int | None = None  # bo
+    refine_values: int | None = None  # grid_search's second stage: a finer grid of this many values per axis
+    refine_pairs: int | None = None  # ... of which this many pairs were not on the coarse grid
 
     @property
     def evaluations(self) -> int:
-        return self.values**2 if self.values is not None else int(self.iterations or 0)
+        if self.values is not None:
+            return self.values**2 + (self.refine_pairs or 0)
+        return int(self.iterations or 0)
 
     @property
     def total_trials(self) -> int:
@@ -81,6 +85,9 @@ def protocol_text(method: str, protocol: Protocol) -> str:
     paper = PAPER_PROTOCOL[method]
     if method == "grid_search":
         ran = f"{protocol.values} x {protocol.values} values, {protocol.trials:,} trials per pair"
+        if protocol.refine_values:
+            ran += (f", then {protocol.refine_values} x {protocol.refine_values} at half the step around the best "
+                    f"({protocol.refine_pairs} new pairs)")
         ref = f"{paper.values} x {paper.values} values, {paper.trials:,} trials per pair"
     else:
         ran = f"{protocol.iterations} iterations x {protocol.trials:,} trials"
@@ -127,6 +134,8 @@ class Tuned:
         p = self.protocol
         if self.method == "grid_search":
             protocol = {"values": p.values, "trials_per_pair": p.trials}
+            if p.refine_values:
+                protocol.update(refine_values=p.refine_values, refine_pairs=p.refine_pairs)
             paper = {"values": PAPER_PROTOCOL[self.method].values, "trials_per_pair": PAPER_PROTOCOL[self.method].trials}
         else:
             protocol = {"iterations": p.iterations, "trials_per_evaluation": p.trials, "seed": p.seed,
@@ -232,7 +241,9 @@ def read(path: str | os.PathLike, method: str | None = None) -> Tuned:
     pair, obj, proto = _get(raw, "pair", path), _get(raw, "objective", path), _get(raw, "protocol", path)
     if found == "grid_search":
         protocol = Protocol(trials=_count(proto, "trials_per_pair", path, "protocol."),
-                            values=_count(proto, "values", path, "protocol."))
+                            values=_count(proto, "values", path, "protocol."),
+                            refine_values=_count(proto, "refine_values", path, "protocol.", optional=True),
+                            refine_pairs=_count(proto, "refine_pairs", path, "protocol.", optional=True))
     else:
         protocol = Protocol(trials=_count(proto, "trials_per_evaluation", path, "protocol."),
                             iterations=_count(proto, "iterations", path, "protocol."),
