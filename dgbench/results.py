@@ -265,7 +265,7 @@ def read_table(path: str | os.PathLike, schema: pa.Schema = TRIAL_SCHEMA) -> pa.
 
 # Folders of a results tree that hold other artefacts than runs (predictor evaluation,
 # benchmarks, tuning and its runs, runs of earlier benchmark versions): never scored with it.
-RESERVED_FOLDERS = frozenset({"predictor", "bench", "tuning", "archive"})
+RESERVED_FOLDERS = frozenset({"predictor", "bench", "tuning", "archive", "sweeps"})
 
 
 def trial_files(path_or_dir: str | os.PathLike) -> list[Path]:
