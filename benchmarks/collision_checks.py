@@ -109,7 +109,7 @@ def main() -> None:
     from dgbench.pipeline import motion_planner as mp
     from dgbench.pipeline.episode import PLANNING_MARGIN, inflated
     from dgbench.pipeline.planning_scene import PlanningScene
-    from dgbench.suites import load_setup
+    from dgbench.scenario.suites import load_setup
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--setups", nargs="*", default=["blocks_3_6", "blocks_7_9", "household", "cluttered_household"])

@@ -309,11 +309,11 @@ def main() -> None:
         return
 
     from dgbench.agent import prepare_agent
-    from dgbench.grasps import load_grasps
+    from dgbench.scenario.grasps import load_grasps
     from dgbench.pipeline.episode import Prebuilt
     from dgbench.pipeline.planning_scene import warm_up
     from dgbench.sim.assets import robot_urdf, suppress_stderr
-    from dgbench.suites import load_setup
+    from dgbench.scenario.suites import load_setup
 
     with suppress_stderr():
         import pybullet  # noqa: F401

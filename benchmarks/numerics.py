@@ -34,7 +34,7 @@ def _child(out: str, trial_ids: list[int]) -> None:
     from dgbench.agent import prepare_agent
     from dgbench.pipeline.clock import COST_MODEL
     from dgbench.runner import LocalPool, RunSpec, benchmark_version
-    from dgbench.suites import load_setup
+    from dgbench.scenario.suites import load_setup
 
     agent = prepare_agent("fixed", {"look_ahead": 2, "time_budget": 1})
     suite = load_setup("blocks_3_6")

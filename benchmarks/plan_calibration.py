@@ -102,10 +102,10 @@ def _episode_problems(setup: str, trial, agent, label: str, grasps, prebuilt, pe
 
 def collect(setups, trials: int, per_trial: int, path: Path, console) -> dict:
     from dgbench.agent import prepare_agent
-    from dgbench.grasps import load_grasps
+    from dgbench.scenario.grasps import load_grasps
     from dgbench.pipeline.planning_scene import warm_up
     from dgbench.sim.assets import robot_urdf
-    from dgbench.suites import load_setup
+    from dgbench.scenario.suites import load_setup
 
     spec = prepare_agent("fixed", {"look_ahead": 2, "time_budget": 1})
     agent, grasps = spec.build(), load_grasps()
@@ -162,7 +162,7 @@ def save_problems(path: Path, rows, info: dict) -> None:
 
 
 def load_problems(path: Path) -> tuple[list[dict], dict]:
-    from dgbench.obstacle import Obstacle
+    from dgbench.scenario.obstacle import Obstacle
 
     with np.load(path) as z:
         d = {k: z[k] for k in z.files}

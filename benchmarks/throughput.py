@@ -198,9 +198,9 @@ def profile(setup: str, agent_name: str, params: dict, n_trials: int, progress: 
     from rich.progress import Progress
 
     from dgbench.agent import prepare_agent
-    from dgbench.grasps import load_grasps
+    from dgbench.scenario.grasps import load_grasps
     from dgbench.sim.assets import robot_urdf
-    from dgbench.suites import load_setup
+    from dgbench.scenario.suites import load_setup
 
     spec = prepare_agent(agent_name, params)
     agent, grasps = spec.build(), load_grasps()

@@ -11,9 +11,9 @@ import time
 
 import numpy as np
 
-from dgbench.setups import MAIN_SETUPS
+from dgbench.scenario.setups import MAIN_SETUPS
 from dgbench.sim.world import World
-from dgbench.suites import load_setup
+from dgbench.scenario.suites import load_setup
 
 
 def main() -> None:

@@ -15,8 +15,8 @@ from rich.table import Table
 
 from . import __version__
 from .pipeline.clock import DEFAULT_PROFILE, PROFILES, profile
-from .scenario import ScenarioError
-from .setups import SETUPS, SUITE_SEED
+from .scenario.format import ScenarioError
+from .scenario.setups import SETUPS, SUITE_SEED
 
 def _console(stderr: bool = False) -> Console:
     """Rich's console; piped into a file or a log it would assume 80 columns and squeeze the
@@ -46,7 +46,7 @@ def main() -> None:
 @click.option("--dir", "directory", type=click.Path(path_type=Path), default=None, help="Scenario folder (default: the frozen suites).")
 def list_scenarios(directory: Path | None) -> None:
     """The frozen setups: trials, trajectory types, obstacle counts, objects, checksum."""
-    from .suites import load_setup, scenarios_dir, setup_path
+    from .scenario.suites import load_setup, scenarios_dir, setup_path
 
     directory = directory or scenarios_dir()
     table = Table(title=f"dgbench scenario suites ({directory})")
@@ -87,8 +87,8 @@ def list_scenarios(directory: Path | None) -> None:
 @click.option("--check", is_flag=True, help="Regenerate in memory and compare byte for byte with the files; write nothing.")
 def make_scenarios(setups, seed, out_dir, trials, workers, check) -> None:
     """Regenerates the frozen suites from their seeds, or writes a new suite elsewhere."""
-    from .make_suites import build_suites
-    from .suites import scenarios_dir
+    from .scenario.generate import build_suites
+    from .scenario.suites import scenarios_dir
 
     frozen = scenarios_dir()
     out_dir = out_dir or frozen
@@ -120,7 +120,7 @@ def make_scenarios(setups, seed, out_dir, trials, workers, check) -> None:
 def show(setup, trial_id, out_png, directory, size) -> None:
     """Renders one trial headless to a PNG: robot at its start, obstacles, target, conveyor path."""
     from .sim.render import render_trial
-    from .suites import load_setup
+    from .scenario.suites import load_setup
 
     try:
         s = load_setup(setup, directory)
@@ -221,7 +221,7 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
     from .agent import AgentError, parse_param_args, prepare_agent
     from .runner import LocalPool, RunSpec, benchmark_version
     from .runner import run as run_trials
-    from .suites import load_setup
+    from .scenario.suites import load_setup
 
     try:
         spec = prepare_agent(agent_spec, parse_param_args(params))
@@ -417,7 +417,7 @@ def replay(run, trial_id, out, size, every) -> None:
         _fail(str(e))
     tr = result.trial
     console.print(f"trial {trial_id}: {tr['outcome']}" + (f" at {tr['grasp_time']:.2f} s" if tr["success"] else "")
-                  + f"; the rerun's trial row equals the stored one")
+                  + "; the rerun's trial row equals the stored one")
     console.print(f"wrote {result.path} ({result.frames} frames, {result.path.stat().st_size / 1e6:.2f} MB, "
                   f"{time.perf_counter() - t0:.0f} s)")
 

@@ -43,7 +43,7 @@ def _agent_of(meta: RunMeta) -> tuple[str, dict]:
 
 def spec_of(run: str | Path) -> RunSpec:
     """The RunSpec that made the run file `run`, checked to be reproducible by this dgbench."""
-    from .suites import load_setup
+    from .scenario.suites import load_setup
 
     path = one_run_file(run)
     meta = read_run_meta(path)

@@ -23,7 +23,8 @@ import os
 import re
 import time
 import uuid
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
+from dataclasses import field as _field
 from pathlib import Path
 from typing import Iterable, Mapping
 
@@ -181,7 +182,7 @@ class RunMeta:
     dgbench_version: str = __version__
     numerics: str = ""  # numerics.fingerprint() of the run's processes ("" in runs made before it existed)
     cost: str = ""  # the cost profile's name ("" in runs made before it was recorded: see benchmark_version)
-    agent_params: dict = field(default_factory=dict)  # the agent's converted parameters, for a rerun
+    agent_params: dict = _field(default_factory=dict)  # the agent's converted parameters, for a rerun
     iterations: str = "full"  # ITERATION_POLICIES, or "mixed" when resumed under another policy
 
     def to_json(self) -> str:

@@ -19,7 +19,7 @@ import pickle
 import signal
 import time
 import traceback
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from typing import Protocol
 
@@ -72,10 +72,10 @@ class _Worker:
 
     def __init__(self, spec: RunSpec):
         from .agent import make_agent
-        from .grasps import load_grasps
+        from .scenario.grasps import load_grasps
         from .pipeline.clock import profile
         from .pipeline.episode import EpisodeConfig
-        from .suites import load_setup
+        from .scenario.suites import load_setup
 
         if spec.numerics and fingerprint() != spec.numerics:
             raise RuntimeError(f"this worker's numerics ({fingerprint()}) are not the run's ({spec.numerics})")

@@ -67,7 +67,7 @@ def run_points(points: list[Point], trials: int, out_dir: str | Path, workers: i
     from .agent import prepare_agent
     from .pipeline.clock import COST_MODEL
     from .runner import LocalPool, RunSpec, benchmark_version, run
-    from .suites import load_setup
+    from .scenario.suites import load_setup
 
     for i, pt in enumerate(points):
         agent = prepare_agent(pt.agent, dict(pt.params))

@@ -156,12 +156,12 @@ def test_baseline_agents_import_nothing_of_the_simulator():
 
 @pytest.fixture(scope="module")
 def episode_parts():
-    from dgbench.grasps import load_grasps
+    from dgbench.scenario.grasps import load_grasps
     from dgbench.pipeline.clock import COST_MODEL
     from dgbench.pipeline.episode import EpisodeConfig, run_episode
-    from dgbench.scenario import Trial
-    from dgbench.setups import HOME
-    from dgbench.trajectory import TrajectoryParams
+    from dgbench.scenario.format import Trial
+    from dgbench.scenario.setups import HOME
+    from dgbench.scenario.trajectory import TrajectoryParams
 
     trial = Trial(0, 7, "tomato_soup_can", 0.0, TrajectoryParams("linear", 0.0, 0.5, 1.0, 1, 0.03), (), tuple(HOME))
     grasps = load_grasps()["tomato_soup_can"]

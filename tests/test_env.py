@@ -23,8 +23,8 @@ gym = pytest.importorskip("gymnasium")
 import dgbench  # noqa: E402
 from dgbench.learning.env import ENV_ID, MetaControlEnv, _ompl_used  # noqa: E402
 from dgbench.seeding import train_seed  # noqa: E402
-from dgbench.setups import SETUPS, training_trial  # noqa: E402
-from dgbench.suites import load_setup  # noqa: E402
+from dgbench.scenario.setups import SETUPS, training_trial  # noqa: E402
+from dgbench.scenario.suites import load_setup  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 ACTION = np.array([2.0, 1.0], np.float32)
@@ -266,7 +266,7 @@ def test_a_process_that_has_planned_forks_from_its_host(tmp_path, expected):
     code = ("import dgbench, numpy as np, gymnasium as gym\n"
             "from dgbench.pipeline import motion_planner\n"
             "from dgbench.pipeline.planning_scene import PlanningScene\n"
-            "from dgbench.setups import HOME\n"
+            "from dgbench.scenario.setups import HOME\n"
             "with PlanningScene() as scene:\n"
             "    motion_planner.plan(scene, HOME, np.asarray(HOME) + 0.1, budget_checks=50)\n"
             "env = gym.make('dgbench/MetaControl-v0')\n" + BODY

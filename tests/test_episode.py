@@ -2,19 +2,18 @@
 
 import math
 
-import numpy as np
 import pytest
 
 from agents.fixed import FixedAgent
 from dgbench.agent import Agent, MetaParams
-from dgbench.grasps import load_grasps
-from dgbench.obstacle import Obstacle
+from dgbench.scenario.grasps import load_grasps
+from dgbench.scenario.obstacle import Obstacle
 from dgbench.pipeline.clock import COST_MODEL, CostModel
 from dgbench.pipeline.episode import EpisodeConfig, run_episode
-from dgbench.scenario import Trial
-from dgbench.setups import HOME
+from dgbench.scenario.format import Trial
+from dgbench.scenario.setups import HOME
 from dgbench.sim.world import PHYSICS_DT
-from dgbench.trajectory import TrajectoryParams
+from dgbench.scenario.trajectory import TrajectoryParams
 
 GRASPS = load_grasps()
 

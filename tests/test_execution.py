@@ -5,7 +5,7 @@ import pybullet as p
 import pytest
 
 from dgbench.pipeline.execution import PathFollower
-from dgbench.setups import HOME
+from dgbench.scenario.setups import HOME
 from dgbench.sim.robot import MAX_JOINT_ACCELERATION, MAX_JOINT_VELOCITY, Robot
 from dgbench.sim.world import PHYSICS_DT
 

@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from dgbench import grasps as G
+from dgbench.scenario import grasps as G
 from dgbench.geometry import quat_to_matrix
-from dgbench.objects import OBJECTS, object_by_name
+from dgbench.scenario.objects import OBJECTS, object_by_name
 from dgbench.sim import grasp_check
 
 # Approach directions of one object's grasps must be at least this far apart: 45 degrees,
@@ -99,4 +99,6 @@ def test_line_clipping():
 
 @pytest.mark.slow
 def test_regeneration_reproduces_the_file():
-    assert G.dumps(G.generate_grasps()) == G.data_path().read_text()
+    from dgbench.sim.grasp_generation import generate_grasps
+
+    assert G.dumps(generate_grasps()) == G.data_path().read_text()

@@ -17,7 +17,7 @@ from dgbench.pipeline.learned_predictor import (HISTORY_LEN, N_INPUTS, MLPWeight
                                                 default_predictor, history_features, right_aligned, shipped_weights_path)
 from dgbench.pipeline.perception import PERIOD, RATE_HZ, Perception, PoseHistory
 from dgbench.pipeline.predictor import ConstantVelocity
-from dgbench.trajectory import KINDS, Trajectory, TrajectoryParams
+from dgbench.scenario.trajectory import KINDS, Trajectory, TrajectoryParams
 
 TINY = DataSpec(trajectories_per_kind=3, histories_per_trajectory=4, horizons_per_history=3)
 

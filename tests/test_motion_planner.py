@@ -13,7 +13,7 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from dgbench.obstacle import Obstacle
+from dgbench.scenario.obstacle import Obstacle
 from dgbench.pipeline import motion_planner as mp
 from dgbench.pipeline import planning_scene as ps
 from dgbench.pipeline.planning_scene import PlanningScene

@@ -11,7 +11,7 @@ from dgbench.numerics import BLAS_CORE, PINNED, pinnable
 from dgbench.pipeline.clock import COST_MODEL
 from dgbench.results import run_path_for
 from dgbench.runner import LocalPool, RunSpec, benchmark_version, run
-from dgbench.suites import load_setup
+from dgbench.scenario.suites import load_setup
 
 needs_pin = pytest.mark.skipif(not pinnable(), reason="the pin applies to x86-64 with AVX2 + FMA only")
 

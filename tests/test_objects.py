@@ -10,9 +10,9 @@ import pybullet as p
 import pytest
 
 from dgbench.geometry import yaw_quat
-from dgbench.grasps import MAX_WIDTH
-from dgbench.objects import OBJECTS, Part, convex_hull, object_by_name
-from dgbench.obstacle import Obstacle
+from dgbench.scenario.grasps import MAX_WIDTH
+from dgbench.scenario.objects import OBJECTS, Part, convex_hull, object_by_name
+from dgbench.scenario.obstacle import Obstacle
 from dgbench.sim.bodies import (
     CONVEYOR_SIZE,
     create_conveyor,
@@ -23,7 +23,7 @@ from dgbench.sim.bodies import (
 )
 
 # Calli et al. 2015, Table 1: dimensions (mm) and mass (g), typed in again independently of
-# dgbench.objects. Boxes: depth x width x height; cans and mug: diameter x height;
+# dgbench.scenario.objects. Boxes: depth x width x height; cans and mug: diameter x height;
 # bleach: the table's 250 x 98 x 65 is height x width x depth.
 PUBLISHED = {
     "cracker_box": ("003_cracker_box", (60, 158, 210), 411),

@@ -14,7 +14,7 @@ from dgbench.pipeline import reference
 from dgbench.pipeline.motion_planner import RESOLUTION
 from dgbench.pipeline.planning_scene import PlanningScene
 from dgbench.pipeline.reference import ReferenceChecker, Timing, birrt
-from dgbench.suites import load_setup
+from dgbench.scenario.suites import load_setup
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +44,7 @@ def test_each_part_of_the_reference_check_finds_its_collisions():
     """An obstacle at the gripper, the gripper under the ground, the arm folded onto itself:
     each found by its own part of the check, with the other parts out of the way."""
     from dgbench.kinematics import fk
-    from dgbench.obstacle import Obstacle
+    from dgbench.scenario.obstacle import Obstacle
 
     rng = np.random.default_rng(11)
     qs = rng.uniform(JOINT_LOWER, JOINT_UPPER, (400, 6))

@@ -11,7 +11,7 @@ from dgbench.pipeline.clock import COST_MODEL
 from dgbench.replay import ReplayOptions, replay
 from dgbench.results import ResultsError
 from dgbench.runner import LocalPool, RunSpec, benchmark_version, run
-from dgbench.suites import load_setup
+from dgbench.scenario.suites import load_setup
 
 SETUP = "blocks_3_6"
 

@@ -19,7 +19,7 @@ from dgbench.rowdiff import same_value  # what `dgbench diff` compares
 from dgbench.results import read_iterations, read_run_meta, read_trials
 from dgbench.pipeline.clock import COST_MODEL
 from dgbench.runner import LocalPool, RunSpec, benchmark_version
-from dgbench.suites import load_setup
+from dgbench.scenario.suites import load_setup
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 REFERENCE = RESULTS / "blocks_3_6" / "fixed_look_ahead=2_time_budget=1.parquet"

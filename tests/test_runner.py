@@ -14,7 +14,7 @@ import pytest
 from dgbench.pipeline.clock import COST_MODEL
 from dgbench.results import read_iterations, read_trials
 from dgbench.runner import LocalPool, RunSpec, WorkerStartError, benchmark_version, run
-from dgbench.suites import load_setup
+from dgbench.scenario.suites import load_setup
 
 SETUP = "blocks_3_6"
 N = 2

@@ -4,10 +4,11 @@ import json
 
 import pytest
 
-from dgbench import scenario
-from dgbench.scenario import ScenarioError
+from dgbench.scenario import format as scenario
+from dgbench.scenario.format import ScenarioError
+from dgbench.scenario.suites import load_file
 from dgbench.seeding import eval_seed, train_seed
-from dgbench.setups import MAIN_SETUPS, SETUPS, generate_suite
+from dgbench.scenario.setups import MAIN_SETUPS, SETUPS, generate_suite
 
 
 def free(q, obstacles):  # a checker that accepts everything: file-format tests need no robot
@@ -24,7 +25,7 @@ def small(tmp_path_factory):
 
 def test_round_trip_is_exact_and_byte_stable(small, tmp_path):
     s, path = small
-    loaded = scenario.load(path)
+    loaded = load_file(path)
     assert loaded == s
     again = tmp_path / "again.json"
     scenario.save(loaded, again)
@@ -43,7 +44,7 @@ def _edit(path, tmp_path, fn, fix_checksum=True):
 
 def _refused(path, trial=None, field=None, match=None):
     with pytest.raises(ScenarioError) as e:
-        scenario.load(path)
+        load_file(path)
     msg = str(e.value)
     assert str(path) in msg
     assert e.value.trial == trial

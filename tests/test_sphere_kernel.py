@@ -39,7 +39,7 @@ from dgbench.kinematics import JOINT_UPPER
 from dgbench.pipeline.episode import PLANNING_MARGIN, inflated
 from dgbench.pipeline.planning_scene import PlanningScene
 from dgbench.pipeline.sphere_kernel import COLLIDING, FREE, UNDECIDED
-from dgbench.suites import load_setup
+from dgbench.scenario.suites import load_setup
 
 FIXTURE = Path(__file__).parent / "data" / "sphere_kernel_verdicts.npz"
 ANSWERS = Path(__file__).parent / "data" / "sphere_kernel_answers.npz"

@@ -13,15 +13,15 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from dgbench import scenario
+from dgbench.scenario import format as scenario
 from dgbench.geometry import quat_to_matrix
-from dgbench.make_suites import build_suites
-from dgbench.objects import OBJECTS
+from dgbench.scenario.generate import build_suites
+from dgbench.scenario.objects import OBJECTS
 from dgbench.seeding import eval_seed
-from dgbench.setups import CONVEYOR_TOP, MAIN_SETUPS, SETUPS, SUITE_SEED, generate_trial
+from dgbench.scenario.setups import CONVEYOR_TOP, MAIN_SETUPS, SETUPS, SUITE_SEED, generate_trial
 from dgbench.sim.clearance import RobotClearance
-from dgbench.suites import load_setup, scenarios_dir, setup_path
-from dgbench.trajectory import Trajectory
+from dgbench.scenario.suites import load_setup, scenarios_dir, setup_path
+from dgbench.scenario.trajectory import Trajectory
 
 # The paper's Appendix table, written out again on purpose (not imported from the code).
 PAPER = {

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from dgbench.trajectory import KINDS, RANGES, Trajectory, TrajectoryParams, sample_params
+from dgbench.scenario.trajectory import KINDS, RANGES, Trajectory, TrajectoryParams, sample_params
 
 CASES = [(k, d) for k in KINDS for d in (1, -1)]
 

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 
 from dgbench import kinematics
-from dgbench.obstacle import Obstacle
+from dgbench.scenario.obstacle import Obstacle
 from dgbench.pipeline.execution import PathFollower
 from dgbench.pipeline.planning_scene import PlanningScene
 from dgbench.pipeline.transport import Transport
-from dgbench.scenario import Trial
-from dgbench.setups import HOME
+from dgbench.scenario.format import Trial
+from dgbench.scenario.setups import HOME
 from dgbench.sim.world import PHYSICS_DT, World
-from dgbench.trajectory import TrajectoryParams
+from dgbench.scenario.trajectory import TrajectoryParams
 
 
 def world_of(kind="linear", obstacles=(), start=HOME):

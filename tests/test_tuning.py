@@ -12,8 +12,8 @@ from agents.bo import BOAgent
 from agents.grid_search import GridSearchAgent, read_tuned
 from dgbench import __version__
 from dgbench.agent import AgentError, MetaParams, make_agent, prepare_agent
-from dgbench.scenario import Scenario, save
-from dgbench.suites import load_setup
+from dgbench.scenario.format import Scenario, save
+from dgbench.scenario.suites import load_setup
 from dgbench.tuning import tuned as tf
 from dgbench.tuning.grid import HEATMAPS, GridSpec, PairScore, best, fine_values, grid_values, neighbour_tests, run_grid, scores_table
 from dgbench.tuning.grid import protocol as grid_protocol

@@ -56,7 +56,7 @@ import numpy as np
 from .. import ENV_ID, register_envs
 from ..agent import ACTION_HIGH, ACTION_LOW, MetaParams
 from ..agent.observation import FLAT_DIM
-from ..setups import SETUPS
+from ..scenario.setups import SETUPS
 
 TERMINAL = ("success", "collision", "knocked_over", "error")  # the others are time limits: truncated
 SCENES = 2**31  # training scene indices are drawn from [0, SCENES)
@@ -94,7 +94,7 @@ def _serve_episode(conn: Connection, setup: str, index: int, parts: _Parts) -> N
     from ..pipeline.episode import Episode, EpisodeConfig
     from ..pipeline.motion_planner import seed_ompl
     from ..seeding import derive_seed
-    from ..setups import training_trial
+    from ..scenario.setups import training_trial
 
     try:
         trial = training_trial(SETUPS[setup], index, parts.checker)
@@ -136,7 +136,7 @@ class _Parts:
 
         with suppress_stderr():
             import pybullet  # noqa: F401  (its build banner)
-        from ..grasps import load_grasps
+        from ..scenario.grasps import load_grasps
         from ..pipeline.episode import Prebuilt
         from ..pipeline.planning_scene import warm_up
         from ..sim.clearance import RobotClearance

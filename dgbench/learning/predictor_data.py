@@ -26,8 +26,8 @@ import numpy as np
 from ..pipeline.learned_predictor import HISTORY_LEN, MAX_HORIZON, encode_targets, history_features
 from ..pipeline.perception import POSITION_NOISE, RATE_HZ
 from ..seeding import rng_for, train_seed
-from ..setups import CONVEYOR_TOP
-from ..trajectory import KINDS, Trajectory, TrajectoryParams, sample_params
+from ..scenario.setups import CONVEYOR_TOP
+from ..scenario.trajectory import KINDS, Trajectory, TrajectoryParams, sample_params
 
 SPLITS = ("train", "val")
 

@@ -32,7 +32,7 @@ from ..pipeline.learned_predictor import (Z_FRAMES, MLPPredictor, MLPWeights, de
 from ..pipeline.perception import HISTORY_LEN, PERIOD, RATE_HZ, Perception, PoseHistory
 from ..pipeline.predictor import MAX_LOOK_AHEAD, ConstantVelocity, Predictor
 from ..seeding import eval_seed, rng_for
-from ..trajectory import KINDS, Trajectory
+from ..scenario.trajectory import KINDS, Trajectory
 from .predictor_data import draw_trajectory, trajectory_seed
 
 TABLE_LOOK_AHEADS = np.arange(0.0, MAX_LOOK_AHEAD + 1e-9, 1.0)

@@ -64,7 +64,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..kinematics import A2, A3, D1, D5, D6, JOINT_ORIGINS, LINK_NAMES, TOOL0_ORIGIN, _rpy_matrix
-from ..obstacle import Obstacle
+from ..scenario.obstacle import Obstacle
 from . import sphere_kernel
 
 MARGIN = 0.002  # m per link, added to every sphere radius and plane gap (module docstring)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import kinematics
-from ..suites import load_setup
+from ..scenario.suites import load_setup
 from .clock import PROFILES
 from .perception import Perception
 from .planning_scene import PlanningScene

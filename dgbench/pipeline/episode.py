@@ -32,9 +32,9 @@ import numpy as np
 from ..agent import Agent, AgentError, EpisodeInfo, GraspSearch, IterationState, Observation, pad_obstacles, sanitize
 from ..agent.observation import MAX_OBSTACLES
 from ..geometry import matrix_to_quat
-from ..grasps import Grasp
+from ..scenario.grasps import Grasp
 from ..results import IterationRow, TrialRow
-from ..scenario import Trial
+from ..scenario.format import Trial
 from ..seeding import derive_seed, rng_for
 from ..sim.world import PHYSICS_DT, World, WorldBase
 from .clock import COST_MODEL, Clock, CostModel, Stopwatch

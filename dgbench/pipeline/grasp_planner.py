@@ -16,7 +16,7 @@ import numpy as np
 
 from .. import kinematics
 from ..geometry import quat_to_matrix
-from ..grasps import Grasp
+from ..scenario.grasps import Grasp
 from .clock import Clock, Stopwatch
 from .planning_scene import PlanningScene
 

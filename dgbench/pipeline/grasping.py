@@ -70,7 +70,7 @@ from typing import Callable
 import numpy as np
 import pybullet as p
 
-from ..setups import CONVEYOR_TOP
+from ..scenario.setups import CONVEYOR_TOP
 from ..sim.world import FALLEN_DROP, KNOCKED_TILT, PHYSICS_DT, World
 from .execution import APPROACH_TIME, CLOSE_TIME, GRASP_SOLVER_ITERATIONS, LIFT_HEIGHT, LIFT_TIME, GraspExecution
 from .perception import PERIOD

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..obstacle import Obstacle
+from ..scenario.obstacle import Obstacle
 
 RATE_HZ = 16.0
 PERIOD = 1.0 / RATE_HZ

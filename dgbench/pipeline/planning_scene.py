@@ -37,7 +37,7 @@ import numpy as np
 import pybullet as p
 
 from ..kinematics import JOINT_LOWER, JOINT_UPPER
-from ..obstacle import Obstacle
+from ..scenario.obstacle import Obstacle
 from ..sim.bodies import create_obstacle
 from ..sim.robot import Robot
 from .broad_phase import BroadPhase, LinkShape

@@ -86,7 +86,7 @@ import numpy as np
 import pybullet as p
 
 from ..kinematics import JOINT_LOWER, JOINT_UPPER
-from ..obstacle import Obstacle
+from ..scenario.obstacle import Obstacle
 from ..sim.bodies import create_obstacle
 from ..sim.robot import Robot
 from .motion_planner import RANGE, RESOLUTION
@@ -369,11 +369,11 @@ def trial_problems(setup: str = "blocks_3_6", trials: int = 5, per_trial: int = 
     each goal then the start of the next, as an arm chasing the target would plan.
     """
     from ..geometry import yaw_quat
-    from ..grasps import load_grasps
+    from ..scenario.grasps import load_grasps
     from ..kinematics import fk
-    from ..setups import CONVEYOR_TOP
-    from ..suites import load_setup
-    from ..trajectory import Trajectory
+    from ..scenario.setups import CONVEYOR_TOP
+    from ..scenario.suites import load_setup
+    from ..scenario.trajectory import Trajectory
     from .clock import Clock
     from .grasp_planner import GraspPlanner
     from .planning_scene import PlanningScene
@@ -562,11 +562,11 @@ def grasp_questions(setup: str = "blocks_3_6", trials: int = 5, per_trial: int =
     the one kept), as an arm chasing the target would be.
     """
     from ..geometry import yaw_quat
-    from ..grasps import load_grasps
+    from ..scenario.grasps import load_grasps
     from ..kinematics import fk
-    from ..setups import CONVEYOR_TOP
-    from ..suites import load_setup
-    from ..trajectory import Trajectory
+    from ..scenario.setups import CONVEYOR_TOP
+    from ..scenario.suites import load_setup
+    from ..scenario.trajectory import Trajectory
     from .clock import Clock
     from .grasp_planner import GraspPlanner
     from .planning_scene import PlanningScene

@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from ..obstacle import Obstacle
+from ..scenario.obstacle import Obstacle
 from ..sim.world import PHYSICS_DT, World
 from .execution import PathFollower
 from .planning_scene import PlanningScene

@@ -25,8 +25,8 @@ import numpy as np
 import pybullet as p
 
 from ..geometry import yaw_quat
-from ..objects import ObjectSpec, Part, convex_hull
-from ..obstacle import Obstacle
+from ..scenario.objects import ObjectSpec, Part, convex_hull
+from ..scenario.obstacle import Obstacle
 from .assets import cache_dir, write_atomic
 
 CONVEYOR_SIZE = (0.12, 0.12, 0.01)  # m, x y z of the platform box

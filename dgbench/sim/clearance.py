@@ -1,6 +1,6 @@
 """The robot-clearance check that scenario generation uses to place the start and obstacles.
 
-It answers `dgbench.setups.RobotChecker`: is the robot at q free of itself, the ground, and
+It answers `dgbench.scenario.setups.RobotChecker`: is the robot at q free of itself, the ground, and
 every given obstacle by at least `margin`? The margin keeps frozen trials valid under small
 numerical differences (rounding in the file, another PyBullet build). Obstacle bodies are
 cached by value, since generation asks about the same shelf many times.
@@ -12,7 +12,7 @@ from typing import Sequence
 
 import pybullet as p
 
-from ..obstacle import Obstacle
+from ..scenario.obstacle import Obstacle
 from .bodies import create_obstacle
 from .robot import Robot
 

@@ -9,7 +9,7 @@ pad force (see `sim.gripper`) and objects slip out of grasps a real gripper hold
 executes these grasps in the benchmark should use the same solver setting.
 
 `measure_gripper` reads the same gripper model (collision hulls, pad frames) at a range of
-finger angles and returns it as plain arrays (`dgbench.grasps.GripperModel`), so that the
+finger angles and returns it as plain arrays (`dgbench.scenario.grasps.GripperModel`), so that the
 numpy-only candidate generator sees exactly the geometry PyBullet simulates.
 """
 
@@ -23,9 +23,9 @@ import numpy as np
 import pybullet as p
 
 from ..geometry import quat_to_matrix
-from ..grasps import CELL, GRID_X, GRID_Y, Grasp, GripperModel
-from ..objects import ObjectSpec
-from ..setups import CONVEYOR_TOP
+from ..scenario.grasps import CELL, GRID_X, GRID_Y, Grasp, GripperModel
+from ..scenario.objects import ObjectSpec
+from ..scenario.setups import CONVEYOR_TOP
 from .assets import TOOL0_TO_TCP, gripper_urdf, suppress_stdout
 from .bodies import create_conveyor, create_object, frame_pose
 from .gripper import CLOSED_ANGLE, DEFAULT_FORCE, Gripper

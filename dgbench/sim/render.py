@@ -13,7 +13,7 @@ import numpy as np
 import pybullet as p
 from PIL import Image, ImageDraw
 
-from ..scenario import Trial
+from ..scenario.format import Trial
 from .world import World
 
 

@@ -54,7 +54,7 @@ def pair_run_spec(setup: str, look_ahead: float, time_budget: float, version: st
 def suite_version(setup: str, scenarios_dir: str | None = None) -> str:
     """The benchmark version of runs on `setup` (suite checksum, cost model, dgbench)."""
     from ..pipeline.clock import COST_MODEL
-    from ..suites import load_setup
+    from ..scenario.suites import load_setup
 
     return benchmark_version(load_setup(setup, Path(scenarios_dir) if scenarios_dir else None).checksum, COST_MODEL.version)
 

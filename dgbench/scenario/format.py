@@ -149,11 +149,12 @@ def save(s: Scenario, path: Path) -> Path:
 # ---------------------------------------------------------------- loading and validation
 
 
-def load(path: Path, *, ranges=None) -> Scenario:
+def load(path: Path, *, ranges=None, known=None) -> Scenario:
     """Reads and validates a scenario file; raises ScenarioError naming file, trial and field.
 
-    `ranges` (a `dgbench.setups.SetupSpec`-like object with a ``check_trial`` method) adds the
-    setup's own limits; by default they are looked up from the file's setup name.
+    `ranges` (a `dgbench.scenario.setups.SetupSpec`-like object with a ``check_trial`` method) adds the
+    setup's own limits; without it they are looked up by the file's setup name in `known`
+    (a mapping, e.g. ``setups.SETUPS``: `dgbench.scenario.suites.load_file` passes it).
     """
     path = Path(path)
     try:
@@ -186,9 +187,7 @@ def load(path: Path, *, ranges=None) -> Scenario:
             field="checksum",
         )
     if ranges is None:
-        from .setups import SETUPS  # late import: setups builds on this module
-
-        ranges = SETUPS.get(s.setup)
+        ranges = (known or {}).get(s.setup)
         if ranges is None:
             raise ScenarioError(path, f"unknown setup {s.setup!r}", field="setup")
     for t in trials:

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from . import scenario
-from .scenario import Scenario
-from .seeding import eval_seed
+from . import format as scenario_format
+from .format import Scenario
+from ..seeding import eval_seed
 from .setups import SETUPS, SUITE_SEED, generate_trial
 
 CHUNK = 50
@@ -31,7 +31,7 @@ class SuiteOutcome:
 
 
 def _checker_factory():
-    from .sim.clearance import RobotClearance
+    from ..sim.clearance import RobotClearance
 
     return RobotClearance()
 
@@ -81,7 +81,7 @@ def _finish(setup: str, chunks: dict[int, list], suite_seed: int, out_dir: Path,
     trials = tuple(t for start in sorted(chunks) for t in chunks[start])
     s = Scenario(setup, SETUPS[setup].generator_record(suite_seed, len(trials)), trials).with_checksum()
     path = Path(out_dir) / f"{setup}.json"
-    text = scenario.dumps(s)
+    text = scenario_format.dumps(s)
     if check_only:
         status = "missing" if not path.exists() else ("identical" if path.read_text() == text else "differs")
     else:

@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass, field
 import numpy as np
 
-from .geometry import quat_to_matrix
+from ..geometry import quat_to_matrix
 
 SHAPES = ("box", "cylinder", "mesh")
 IDENTITY = (0.0, 0.0, 0.0, 1.0)

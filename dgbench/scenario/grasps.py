@@ -1,7 +1,7 @@
 """Five pre-computed grasps per object, how they are made, and the shipped file.
 
 The paper pre-generates 5 diverse grasps per object with GraspIt!. GraspIt! is not available,
-so dgbench makes them by a deterministic procedure (`generate_grasps`):
+so dgbench makes them by a deterministic procedure (`dgbench.sim.grasp_generation.generate_grasps`):
 
 1. Candidates. Approach directions `a`: top-down, and tilts of 30, 45, 60 and 90 degrees
    from it at azimuths every 30 degrees (never from below: the conveyor is there). For each,
@@ -29,16 +29,16 @@ so dgbench makes them by a deterministic procedure (`generate_grasps`):
    1 s); a failing pick is dropped and the sampling goes on, so all shipped grasps pass.
    Candidates within `MIN_SEPARATION_DEG` of a chosen approach are dropped.
 
-A grasp is the TCP pose in the object frame (see `dgbench.objects`): TCP x = closing axis,
+A grasp is the TCP pose in the object frame (see `dgbench.scenario.objects`): TCP x = closing axis,
 y = along the pad width, z = approach direction, as in `sim.assets`.
 
-`python -m dgbench.grasps --write` regenerates `dgbench/data/grasps.json` (byte-identical on
-the same platform); `load_grasps` reads the shipped file.
+`python -m dgbench.sim.grasp_generation --write` runs the procedure and regenerates
+`dgbench/data/grasps.json` (byte-identical on the same platform: step 4 needs the simulator, so
+the driver lives in `dgbench.sim`); `load_grasps` reads the shipped file.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 from collections.abc import Callable
@@ -48,8 +48,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .geometry import matrix_to_quat, quat_to_matrix
-from .objects import OBJECTS, ObjectSpec, Part, convex_hull, object_by_name
+from ..geometry import matrix_to_quat, quat_to_matrix
+from .objects import ObjectSpec, Part, convex_hull, object_by_name
 
 FORMAT_VERSION = 1
 GRASPS_PER_OBJECT = 5
@@ -230,30 +230,6 @@ def _procedure() -> dict:
 
 
 # --------------------------------------------------------------------------- generation
-
-
-def generate_grasps(log: Callable[[str], None] | None = None) -> dict:
-    """Run the whole procedure for every object; returns the file's JSON document."""
-    from .sim import grasp_check  # the simulator, only needed to generate
-
-    with grasp_check.direct_client() as client:
-        model = grasp_check.measure_gripper(client)
-        grasps = {}
-        for spec in OBJECTS:
-            cands = candidates(spec, model)
-
-            def check(g: Grasp, spec=spec) -> bool:
-                res = grasp_check.check_grasp(client, spec, g)
-                if log:
-                    log(f"  {spec.name}: approach {np.round(g.approach, 2)} width {g.width * 1000:.1f} mm -> "
-                        f"{'pass' if res.passed else res.reason}")
-                return res.passed
-
-            chosen = select(cands, check)
-            if log:
-                log(f"{spec.name}: {len(cands)} candidates, chose {len(chosen)}")
-            grasps[spec.name] = tuple(chosen)
-    return grasps_to_dict(grasps)
 
 
 def approach_directions() -> np.ndarray:
@@ -565,28 +541,6 @@ def _part_triangles(part: Part) -> tuple[np.ndarray, np.ndarray]:
     return verts, tris
 
 
-# --------------------------------------------------------------------------- command line
-
-
 def data_path() -> Path:
-    return Path(__file__).parent / "data" / "grasps.json"
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dgbench.grasps", description=__doc__.split("\n")[0])
-    parser.add_argument("--write", action="store_true", help="regenerate dgbench/data/grasps.json")
-    parser.add_argument("--quiet", action="store_true")
-    args = parser.parse_args(argv)
-    doc = generate_grasps(log=None if args.quiet else print)
-    text = dumps(doc)
-    if args.write:
-        data_path().parent.mkdir(parents=True, exist_ok=True)
-        data_path().write_text(text)
-        print(f"wrote {data_path()}")
-    else:
-        print(text, end="")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    """The shipped file in the source tree (what `python -m dgbench.sim.grasp_generation --write` writes)."""
+    return Path(__file__).resolve().parents[1] / "data" / "grasps.json"

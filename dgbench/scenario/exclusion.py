@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import box_corners, quat_to_matrix
+from ..geometry import box_corners, quat_to_matrix
 from .obstacle import Obstacle
 
 CORRIDOR_HALF_WIDTH = 0.10  # m: the corridor is 20 cm wide

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from .scenario import Scenario, ScenarioError, load
+from .format import Scenario, ScenarioError, load
 from .setups import SETUPS
 
 
@@ -14,7 +14,7 @@ def scenarios_dir() -> Path:
     env = os.environ.get("DGBENCH_SCENARIOS")
     if env:
         return Path(env)
-    beside = Path(__file__).resolve().parent.parent / "scenarios"
+    beside = Path(__file__).resolve().parents[2] / "scenarios"
     if beside.is_dir():
         return beside
     return Path.cwd() / "scenarios"
@@ -22,6 +22,11 @@ def scenarios_dir() -> Path:
 
 def setup_path(setup: str, directory: Path | None = None) -> Path:
     return Path(directory or scenarios_dir()) / f"{setup}.json"
+
+
+def load_file(path: Path) -> Scenario:
+    """A scenario file, validated against the limits of the setup it names."""
+    return load(path, known=SETUPS)
 
 
 def load_setup(setup: str, directory: Path | None = None) -> Scenario:

@@ -31,7 +31,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .geometry import yaw_quat
+from ..geometry import yaw_quat
 
 KINDS = ("linear", "sinusoidal", "rectangular", "circular")
 
