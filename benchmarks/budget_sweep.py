@@ -63,7 +63,7 @@ def run_points(setup: str, trials: int, workers: int, out: Path, kinds) -> None:
 def summarise(setup: str, trials: int, out: Path, kinds=("budget", "look_ahead")) -> dict:
     from scipy.stats import chi2_contingency
 
-    from dgbench.score import mcnemar_exact, wilson_interval
+    from dgbench.results.score import mcnemar_exact, wilson_interval
 
     def column(table, name):
         return np.array(table.column(name).to_pylist())

@@ -83,7 +83,7 @@ OUTCOMES = ("success", "failed", "knocked_over", "collision")
 
 def wilson(k: int, n: int) -> tuple[float, float]:
     """The scorer's Wilson interval; (0, 1) for no grasps."""
-    from dgbench.score import wilson_interval
+    from dgbench.results.score import wilson_interval
 
     return (0.0, 1.0) if n == 0 else wilson_interval(k, n)
 

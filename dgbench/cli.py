@@ -253,7 +253,7 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
             _fail("interrupted: finished trials are saved; run the same command to carry on", 130)
         except RuntimeError as e:  # WorkerStartError, or results of another benchmark version
             _fail(str(e))
-    from .results import read_trials
+    from .results.store import read_trials
 
     table = read_trials(store.trials_path)
     ok = sum(table.column("success").to_pylist())
@@ -274,8 +274,8 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
               help="Also draw leaderboard.png beside the leaderboard (linked from it).")
 def score(results_dir, against, exclude_mismatched, leaderboard, plot) -> None:
     """Success rates (95% Wilson interval) and grasping times per setup and agent; LEADERBOARD.md."""
-    from .results import ResultsError
-    from .score import load_paper_table, paired, render_paired, render_scores, score as score_runs, write_leaderboard
+    from .results.store import ResultsError
+    from .results.score import load_paper_table, paired, render_paired, render_scores, score as score_runs, write_leaderboard
 
     try:
         s = score_runs(results_dir, exclude_mismatched=exclude_mismatched)
@@ -287,7 +287,7 @@ def score(results_dir, against, exclude_mismatched, leaderboard, plot) -> None:
     paper = load_paper_table()
     figure = None
     if plot and s.num_rows:
-        from .score_plot import draw_leaderboard
+        from .results.plot import draw_leaderboard
 
         figure = draw_leaderboard(s, leaderboard.parent / "leaderboard.png", paper)
     write_leaderboard(leaderboard, s, paper, notes=leaderboard_lines(), figure=figure.name if figure else None)
@@ -313,8 +313,8 @@ def diff(a, b, ignore, iterations) -> None:
     Under the virtual clock a rerun with the same numerics reproduces every field, so this
     checks a rerun against the committed rows: dgbench diff results/S/A.parquet mine/S/A.parquet.
     """
-    from .results import ResultsError
-    from .rowdiff import diff_runs
+    from .results.store import ResultsError
+    from .results.diff import diff_runs
 
     try:
         d = diff_runs(a, b, tuple(ignore), iterations)
@@ -345,7 +345,7 @@ def _trace_of(run: Path, trial_id: int):
     """The stored trace, or, where the run kept no iteration rows of the trial, a rerun of it
     (checked against the stored trial row)."""
     from .rerun import rerun
-    from .trace import IterationsNotStored, Trace, load_trace
+    from .results.trace import IterationsNotStored, Trace, load_trace
 
     try:
         return load_trace(run, trial_id)
@@ -353,7 +353,7 @@ def _trace_of(run: Path, trial_id: int):
         with console.status(f"{e}; rerunning trial {trial_id} (a worker starts: some seconds)"):
             out = rerun(run, [trial_id])[0]
         console.print(f"{run}: trial {trial_id} rerun: its trial row equals the stored one")
-        from .results import one_run_file
+        from .results.store import one_run_file
 
         return Trace(one_run_file(run), out.row.to_dict(), [r.to_dict() for r in out.iterations])
 
@@ -368,8 +368,8 @@ def trace(runs, trial_id, out) -> None:
 
     E.g. dgbench trace results/household/grid_search.parquet results/household/online_ik.parquet --trial 3
     """
-    from .results import ResultsError
-    from .trace import draw_trace
+    from .results.store import ResultsError
+    from .results.trace import draw_trace
 
     try:
         traces = [_trace_of(r, trial_id) for r in runs]
@@ -400,7 +400,7 @@ def replay(run, trial_id, out, size, every) -> None:
     E.g. dgbench replay results/cluttered_household/grid_search.parquet --trial 3 --out episode.gif
     """
     from .replay import ReplayOptions, replay as replay_trial
-    from .results import ResultsError
+    from .results.store import ResultsError
 
     try:
         options = ReplayOptions(size[0], size[1], every)
@@ -466,8 +466,8 @@ _sweep_plot_only = click.option("--plot-only", is_flag=True, help="Draw from the
 @_sweep_plot_only
 def sweep_obstacles(agents, trials, workers, out_dir, figure, plot_only) -> None:
     """Each agent on blocks_0 ... blocks_9 (resumable), then success against the number of obstacles."""
-    from .results import ResultsError
-    from .sweep_plot import draw_obstacles
+    from .results.store import ResultsError
+    from .results.sweep_plot import draw_obstacles
     from .sweeps import obstacle_points, summary
 
     if not plot_only:
@@ -501,9 +501,9 @@ def sweep_obstacles(agents, trials, workers, out_dir, figure, plot_only) -> None
 @_sweep_plot_only
 def sweep_fig5(setup, centre, trials, workers, out_dir, figure, others_dir, plot_only) -> None:
     """One meta-parameter at the tuned pair, the other varied (fixed runs, resumable), success and grasping time."""
-    from .results import ResultsError
-    from .score import score as score_runs
-    from .sweep_plot import draw_fig5
+    from .results.store import ResultsError
+    from .results.score import score as score_runs
+    from .results.sweep_plot import draw_fig5
     from .sweeps import fig5_points, summary, tuned_centre
     from .tuning.tuned import TunedFileError
 

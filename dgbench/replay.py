@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .rerun import check_same, spec_of
-from .results import TRIAL_SCHEMA, ResultsError, one_run_file, read_table
+from .results.store import TRIAL_SCHEMA, ResultsError, one_run_file, read_table
 
 PREDICTED = (220, 0, 200)
 PLANNED = (0, 190, 230)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import shlex
 from pathlib import Path
 
-from .results import TRIAL_SCHEMA, ResultsError, RunMeta, one_run_file, read_run_meta, read_table
+from .results.store import TRIAL_SCHEMA, ResultsError, RunMeta, one_run_file, read_run_meta, read_table
 from .runner import LocalPool, RunSpec, TrialOutput, benchmark_version
 
 # Columns a rerun must reproduce exactly (all of them: the clock is virtual).

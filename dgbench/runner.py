@@ -25,7 +25,7 @@ from typing import Protocol
 
 from . import __version__
 from .numerics import fingerprint
-from .results import ITERATION_POLICIES, IterationRow, ResultStore, RunMeta, TrialRow, keeps_iterations
+from .results.store import ITERATION_POLICIES, IterationRow, ResultStore, RunMeta, TrialRow, keeps_iterations
 
 BATCH_SECONDS = 2.0  # flush finished trials to disk at least this often
 BATCH_TRIALS = 25

@@ -8,8 +8,8 @@
 
 Every point is exactly a ``dgbench run`` (same RunSpec, label and rows; iteration rows not
 stored), stored in the sweep's own results folder, so a killed sweep loses nothing and the
-same command carries on. The summaries read the trial tables only (:func:`dgbench.score.score`)
-and the figures are drawn from them (:mod:`dgbench.sweep_plot`).
+same command carries on. The summaries read the trial tables only (:func:`dgbench.results.score.score`)
+and the figures are drawn from them (:mod:`dgbench.results.sweep_plot`).
 """
 
 from __future__ import annotations
@@ -94,7 +94,7 @@ def fixed_pair(agent_label: str) -> tuple[float, float] | None:
 def summary(out_dir: str | Path) -> pa.Table:
     """Every run in the sweep's folder, scored (success with its interval, grasping time),
     with the fixed pair's T_L and T_T where the run is of the ``fixed`` agent."""
-    from .score import score
+    from .results.score import score
 
     table = score(out_dir, write=False)
     pairs = [fixed_pair(a) for a in table.column("agent").to_pylist()]

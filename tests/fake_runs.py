@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from dgbench.results import IterationRow, ResultStore, RunMeta, TrialRow
+from dgbench.results.store import IterationRow, ResultStore, RunMeta, TrialRow
 
 
 def _trial(tid, agent, grasp=5.0, setup="blocks_3_6"):

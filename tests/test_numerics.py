@@ -9,7 +9,7 @@ import pytest
 
 from dgbench.numerics import BLAS_CORE, PINNED, pinnable
 from dgbench.pipeline.clock import COST_MODEL
-from dgbench.results import run_path_for
+from dgbench.results.store import run_path_for
 from dgbench.runner import LocalPool, RunSpec, benchmark_version, run
 from dgbench.scenario.suites import load_setup
 

@@ -9,7 +9,7 @@ from PIL import Image
 
 from dgbench.pipeline.clock import COST_MODEL
 from dgbench.replay import ReplayOptions, replay
-from dgbench.results import ResultsError
+from dgbench.results.store import ResultsError
 from dgbench.runner import LocalPool, RunSpec, benchmark_version, run
 from dgbench.scenario.suites import load_setup
 

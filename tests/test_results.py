@@ -12,7 +12,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from dgbench.results import (
+from dgbench.results.store import (
     ITERATION_SCHEMA,
     META_KEY,
     OUTCOMES,
@@ -223,7 +223,7 @@ def test_only_runs_at_setup_depth_are_trial_files(tmp_path):
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from dgbench.results import trial_files
+    from dgbench.results.store import trial_files
 
     for rel in ("blocks_3_6/fixed.parquet", "predictor/errors.parquet", "tuning/grid/blocks_3_6/fixed.parquet",
                 "archive/dgbench-0.1.0/blocks_3_6/fixed.parquet", "blocks_3_6/fixed.iterations.parquet", "scores.parquet"):

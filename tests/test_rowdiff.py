@@ -5,7 +5,7 @@ from __future__ import annotations
 from click.testing import CliRunner
 
 from dgbench.cli import main
-from dgbench.rowdiff import diff_runs
+from dgbench.results.diff import diff_runs
 from tests.fake_runs import write_run as _run
 
 

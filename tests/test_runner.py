@@ -12,7 +12,7 @@ import pyarrow as pa
 import pytest
 
 from dgbench.pipeline.clock import COST_MODEL
-from dgbench.results import read_iterations, read_trials
+from dgbench.results.store import read_iterations, read_trials
 from dgbench.runner import LocalPool, RunSpec, WorkerStartError, benchmark_version, run
 from dgbench.scenario.suites import load_setup
 
@@ -89,11 +89,11 @@ def test_agent_from_a_file_runs_in_workers(tmp_path):
 
 
 def test_iteration_policies_keep_the_trial_rows_and_only_their_iterations(reference, tmp_path, monkeypatch):
-    import dgbench.results
+    import dgbench.results.store
 
-    from dgbench.results import read_run_meta
+    from dgbench.results.store import read_run_meta
 
-    monkeypatch.setattr(dgbench.results, "SAMPLE_TRIALS", 1)  # "sample" keeps trial 0 only
+    monkeypatch.setattr(dgbench.results.store, "SAMPLE_TRIALS", 1)  # "sample" keeps trial 0 only
     ref_trials, ref_iterations = reference
     for policy, kept in (("sample", {0}), ("none", set())):
         out = tmp_path / policy
@@ -112,7 +112,7 @@ def test_a_trial_whose_iterations_are_not_stored_reruns_to_the_same_rows(referen
     import pyarrow.parquet as pq
 
     from dgbench.rerun import rerun
-    from dgbench.results import ResultsError
+    from dgbench.results.store import ResultsError
 
     run(replace(spec(), iterations="none"), N, str(tmp_path), LocalPool(1))
     path = tmp_path / SETUP / "fixed.parquet"

@@ -8,8 +8,8 @@ import pytest
 from rich.console import Console
 from scipy.stats import binomtest
 
-from dgbench.results import ResultsError, ResultStore, RunMeta, TrialRow, trials_table
-from dgbench.score import (
+from dgbench.results.store import ResultsError, ResultStore, RunMeta, TrialRow, trials_table
+from dgbench.results.score import (
     PAPER_HEADING,
     SCORE_SCHEMA,
     VersionMismatchError,

@@ -3,7 +3,7 @@
 import pytest
 from fake_runs import write_run
 
-from dgbench.sweep_plot import draw_fig5, draw_obstacles
+from dgbench.results.sweep_plot import draw_fig5, draw_obstacles
 from dgbench.sweeps import OBSTACLE_SETUPS, fig5_points, fixed_pair, obstacle_points, summary
 
 PNG = b"\x89PNG\r\n\x1a\n"

@@ -7,8 +7,8 @@ import pytest
 from click.testing import CliRunner
 
 from dgbench.cli import main
-from dgbench.results import ResultsError
-from dgbench.trace import draw_trace, load_trace
+from dgbench.results.store import ResultsError
+from dgbench.results.trace import draw_trace, load_trace
 from tests.fake_runs import write_run
 
 

@@ -128,7 +128,7 @@ def test_the_second_stage_halves_the_step_around_the_best_pair_and_reaches_its_n
 def test_the_best_pair_is_tested_against_its_neighbours_on_the_same_trials(tmp_path):
     from fake_runs import _trial
 
-    from dgbench.results import OUTCOMES, trials_table, write_parquet
+    from dgbench.results.store import OUTCOMES, trials_table, write_parquet
 
     wins = {(4, 2): [1, 1, 1, 1, 0, 1], (8, 2): [0, 0, 1, 0, 0, 1], (4, 4): [1, 1, 1, 0, 1, 1], (8, 4): [0] * 6}
     scores = []

@@ -33,7 +33,7 @@ from ..agent import Agent, AgentError, EpisodeInfo, GraspSearch, IterationState,
 from ..agent.observation import MAX_OBSTACLES
 from ..geometry import matrix_to_quat
 from ..scenario.grasps import Grasp
-from ..results import IterationRow, TrialRow
+from ..results.store import IterationRow, TrialRow
 from ..scenario.format import Trial
 from ..seeding import derive_seed, rng_for
 from ..sim.world import PHYSICS_DT, World, WorldBase

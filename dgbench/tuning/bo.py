@@ -37,7 +37,7 @@ from pathlib import Path
 import pyarrow as pa
 
 from ..agent import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE
-from ..results import read_table, write_parquet
+from ..results.store import read_table, write_parquet
 from ..runner import RunProgress
 from .grid import PairScore, best, evaluate_pair, pair_run_spec, suite_version
 

@@ -32,9 +32,9 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from ..agent import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE, prepare_agent
-from ..results import OUTCOMES, ResultStore, read_table, write_parquet
+from ..results.store import OUTCOMES, ResultStore, read_table, write_parquet
 from ..runner import LocalPool, RunProgress, RunSpec, TrialOutput, benchmark_version, run
-from ..score import wilson_interval
+from ..results.score import wilson_interval
 
 HEATMAPS = {"success_rate": "grid_success_rate.png", "grasp_time_mean": "grid_grasp_time.png"}
 RUNS = "runs"
@@ -294,7 +294,7 @@ def neighbour_tests(table: pa.Table, spec: GridSpec) -> pa.Table:
     """The chosen pair against each adjacent cell of the grid (8-neighbourhood), paired on the
     same trials (McNemar's exact test): is the best pair better than what surrounds it, or only
     the top of a plateau?"""
-    from ..score import mcnemar_exact
+    from ..results.score import mcnemar_exact
 
     looks, budgets = spec.axes()
     rows = table.to_pylist()

@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .results import ITERATION_SCHEMA, TRIAL_SCHEMA, ResultsError, iterations_path_for, one_run_file, read_run_meta, read_table
+from .store import ITERATION_SCHEMA, TRIAL_SCHEMA, ResultsError, iterations_path_for, one_run_file, read_run_meta, read_table
 
 
 @dataclass

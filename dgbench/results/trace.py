@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 
-from .results import ITERATION_SCHEMA, TRIAL_SCHEMA, ResultsError, conform, iterations_path_for, one_run_file, read_table
+from .store import ITERATION_SCHEMA, TRIAL_SCHEMA, ResultsError, conform, iterations_path_for, one_run_file, read_table
 
 
 @dataclass(frozen=True)

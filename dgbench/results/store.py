@@ -32,7 +32,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from . import __version__
+from .. import __version__
 
 OUTCOMES = ("success", "collision", "knocked_over", "end_of_trajectory", "timeout", "error")
 CLOCKS = ("virtual", "wall")

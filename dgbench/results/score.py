@@ -34,7 +34,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 from scipy import stats
 
-from .results import (
+from .store import (
     OUTCOMES,
     ResultsError,
     RunMeta,
