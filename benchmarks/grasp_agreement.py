@@ -311,7 +311,7 @@ def main() -> None:
     from dgbench.agent import prepare_agent
     from dgbench.scenario.grasps import load_grasps
     from dgbench.pipeline.episode import Prebuilt
-    from dgbench.pipeline.planning_scene import warm_up
+    from dgbench.collision.planning_scene import warm_up
     from dgbench.sim.assets import robot_urdf, suppress_stderr
     from dgbench.scenario.suites import load_setup
 

@@ -33,7 +33,7 @@ def record(setup: str, agent_name: str, n_trials: int, path: Path) -> int:
     from dgbench.scenario.grasps import load_grasps
     from dgbench.pipeline.episode import Prebuilt, run_episode
     from dgbench.pipeline.motion_planner import seed_ompl
-    from dgbench.pipeline.planning_scene import warm_up
+    from dgbench.collision.planning_scene import warm_up
     from dgbench.seeding import derive_seed
     from dgbench.sim.assets import robot_urdf
     from dgbench.scenario.suites import load_setup
@@ -69,7 +69,7 @@ def record(setup: str, agent_name: str, n_trials: int, path: Path) -> int:
         if status or not data:
             raise SystemExit(f"the episode of trial {trial.trial_id} failed while recording (see above)")
         groups += pickle.loads(data)
-    from dgbench.pipeline import sphere_kernel as sk
+    from dgbench.collision import sphere_kernel as sk
 
     with open(path, "wb") as f:
         pickle.dump({"layout": (sk.FLOATS, sk.INTS, sk.SCALARS), "groups": groups}, f)
@@ -78,8 +78,8 @@ def record(setup: str, agent_name: str, n_trials: int, path: Path) -> int:
 
 def _recording() -> list:
     """Wrap the broad phase's compiled entry points so that they log (q, args) as they answer."""
-    from dgbench.pipeline import broad_phase
-    from dgbench.pipeline.sphere_kernel import FREE
+    from dgbench.collision import broad_phase
+    from dgbench.collision.sphere_kernel import FREE
 
     calls: list = []
     bp = broad_phase.BroadPhase
@@ -123,7 +123,7 @@ def replay(path: Path, repeat: int, verdicts_out: Path) -> dict:
     import numpy as np
     from numba.core.runtime import _nrt_python, rtsys
 
-    from dgbench.pipeline import sphere_kernel as sk
+    from dgbench.collision import sphere_kernel as sk
 
     with open(path, "rb") as f:
         recorded = pickle.load(f)

@@ -103,7 +103,7 @@ def _episode_problems(setup: str, trial, agent, label: str, grasps, prebuilt, pe
 def collect(setups, trials: int, per_trial: int, path: Path, console) -> dict:
     from dgbench.agent import prepare_agent
     from dgbench.scenario.grasps import load_grasps
-    from dgbench.pipeline.planning_scene import warm_up
+    from dgbench.collision.planning_scene import warm_up
     from dgbench.sim.assets import robot_urdf
     from dgbench.scenario.suites import load_setup
 
@@ -180,7 +180,7 @@ def load_problems(path: Path) -> tuple[list[dict], dict]:
 def evaluate(problems, cache_file: Path, console, budget_clock: str = "wall") -> None:
     """Both planners on each problem not yet in any cache file; one JSON line per problem."""
     from dgbench.pipeline.motion_planner import plan, seed_ompl
-    from dgbench.pipeline.planning_scene import PlanningScene
+    from dgbench.collision.planning_scene import PlanningScene
     from dgbench.pipeline.reference import ReferenceChecker, birrt
 
     done = {row["index"] for row in read_cache(cache_file.parent)}

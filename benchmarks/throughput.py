@@ -106,7 +106,8 @@ def _instrument(timers: _Timers) -> None:
     import pybullet
 
     from dgbench import kinematics
-    from dgbench.pipeline import planning_scene, predictor
+    from dgbench.collision import planning_scene
+    from dgbench.pipeline import predictor
     from dgbench.sim import world
 
     from dgbench.pipeline import episode
@@ -207,7 +208,7 @@ def profile(setup: str, agent_name: str, params: dict, n_trials: int, progress: 
     trials = load_setup(setup).trials[:n_trials]
     robot_urdf()  # as the runner's worker does before it forks episodes
     try:
-        from dgbench.pipeline.planning_scene import warm_up
+        from dgbench.collision.planning_scene import warm_up
     except ImportError:  # a baseline from before warm_up existed
         warm_up = None
     if warm_up is not None:

@@ -85,7 +85,7 @@ class _Worker:
         self.config = EpisodeConfig(clock=spec.clock, cost=profile(spec.cost), benchmark_version=spec.benchmark_version)
         self.agent = make_agent(spec.agent_spec, spec.agent_params)
         from .sim.robot import Robot  # noqa: F401  (warm the URDF cache before forking)
-        from .pipeline.planning_scene import warm_up
+        from .collision.planning_scene import warm_up
         from .sim.assets import robot_urdf
 
         robot_urdf()

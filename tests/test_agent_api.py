@@ -147,7 +147,7 @@ def test_null_tools_refuse_clearly():
 def test_api_imports_nothing_of_the_simulator():
     code = (
         "import sys, dgbench.agent, agents.random_agent, agents.fixed\n"
-        "bad = [m for m in sys.modules if m.split('.')[0] == 'pybullet' or m.startswith(('dgbench.sim', 'dgbench.pipeline'))]\n"
+        "bad = [m for m in sys.modules if m.split('.')[0] == 'pybullet' or m.startswith(('dgbench.sim', 'dgbench.pipeline', 'dgbench.collision'))]\n"
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)

@@ -145,7 +145,7 @@ def test_time_budget_comes_from_the_grid_search_file(tmp_path):
 def test_baseline_agents_import_nothing_of_the_simulator():
     code = (
         "import sys, agents.grid_search, agents.bo, agents.online_ik, agents.online_reachability\n"
-        "bad = [m for m in sys.modules if m.split('.')[0] in ('pybullet', 'smac') or m.startswith(('dgbench.sim', 'dgbench.pipeline', 'dgbench.tuning'))]\n"
+        "bad = [m for m in sys.modules if m.split('.')[0] in ('pybullet', 'smac') or m.startswith(('dgbench.sim', 'dgbench.pipeline', 'dgbench.collision', 'dgbench.tuning'))]\n"
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)

@@ -10,10 +10,10 @@ import pybullet as p
 import pytest
 
 from dgbench import kinematics as K
-from dgbench.pipeline import broad_phase as bp
+from dgbench.collision import broad_phase as bp
 from dgbench.pipeline import motion_planner as mp
 from dgbench.pipeline.episode import PLANNING_MARGIN, inflated
-from dgbench.pipeline.planning_scene import PlanningScene
+from dgbench.collision.planning_scene import PlanningScene
 from dgbench.sim.robot import _collision_vertices
 from dgbench.scenario.suites import load_setup
 
@@ -269,7 +269,7 @@ def test_compiled_certificates_decide_most_planning_configurations(scene):
     """The compiled certificates (``classify``) must decide most configurations an arm plans
     through near HOME in a cluttered scene, or checks silently fall back to PyBullet: this
     guards their coverage (answers are covered by the agreement tests above)."""
-    from dgbench.pipeline.sphere_kernel import UNDECIDED
+    from dgbench.collision.sphere_kernel import UNDECIDED
 
     scene.set_obstacles(inflated(load_setup("blocks_7_9").trials[0].obstacles, PLANNING_MARGIN))
     qs = np.clip(HOME + np.random.default_rng(9).normal(0.0, 0.6, (2000, 6)), -math.pi, math.pi)

@@ -265,7 +265,7 @@ def test_a_process_that_has_planned_forks_from_its_host(tmp_path, expected):
     and the episode is the same."""
     code = ("import dgbench, numpy as np, gymnasium as gym\n"
             "from dgbench.pipeline import motion_planner\n"
-            "from dgbench.pipeline.planning_scene import PlanningScene\n"
+            "from dgbench.collision.planning_scene import PlanningScene\n"
             "from dgbench.scenario.setups import HOME\n"
             "with PlanningScene() as scene:\n"
             "    motion_planner.plan(scene, HOME, np.asarray(HOME) + 0.1, budget_checks=50)\n"

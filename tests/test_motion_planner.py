@@ -15,8 +15,8 @@ import pytest
 
 from dgbench.scenario.obstacle import Obstacle
 from dgbench.pipeline import motion_planner as mp
-from dgbench.pipeline import planning_scene as ps
-from dgbench.pipeline.planning_scene import PlanningScene
+from dgbench.collision import planning_scene as ps
+from dgbench.collision.planning_scene import PlanningScene
 
 HOME = np.array([0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0])
 # A wall on the +x half-axis, ground to 1.5 m. Joint 1 cannot wrap, so going from pan -2.8
@@ -224,7 +224,7 @@ _CHILD = textwrap.dedent(
     import json, sys
     import numpy as np
     from dgbench.pipeline import motion_planner as mp
-    from dgbench.pipeline.planning_scene import PlanningScene
+    from dgbench.collision.planning_scene import PlanningScene
     from tests.test_motion_planner import BOX_GOAL, BOX_START, FIVE_BOXES, HOME
 
     seed = int(sys.argv[1])
@@ -249,7 +249,7 @@ _CHILD = textwrap.dedent(
 _UNSEEDED_CHILD = textwrap.dedent(
     """
     from dgbench.pipeline import motion_planner as mp
-    from dgbench.pipeline.planning_scene import PlanningScene
+    from dgbench.collision.planning_scene import PlanningScene
     from tests.test_motion_planner import HOME
     mp.plan(PlanningScene(), HOME, HOME + 0.3, 100)
     try:

@@ -1,6 +1,6 @@
 """The compiled certificates never contradict PyBullet, and keep every verdict they had.
 
-A speed-up of :mod:`dgbench.pipeline.sphere_kernel` may certify more configurations (the
+A speed-up of :mod:`dgbench.collision.sphere_kernel` may certify more configurations (the
 trial rows depend only on ``PlanningScene.is_valid``'s answers, which a correct certificate
 does not change), so the invariant is not that verdicts are equal but, for every frozen
 configuration: a configuration certified FREE is valid and one certified COLLIDING is
@@ -37,8 +37,8 @@ import pytest
 
 from dgbench.kinematics import JOINT_UPPER
 from dgbench.pipeline.episode import PLANNING_MARGIN, inflated
-from dgbench.pipeline.planning_scene import PlanningScene
-from dgbench.pipeline.sphere_kernel import COLLIDING, FREE, UNDECIDED
+from dgbench.collision.planning_scene import PlanningScene
+from dgbench.collision.sphere_kernel import COLLIDING, FREE, UNDECIDED
 from dgbench.scenario.suites import load_setup
 
 FIXTURE = Path(__file__).parent / "data" / "sphere_kernel_verdicts.npz"

@@ -8,7 +8,7 @@ import pytest
 from dgbench import kinematics
 from dgbench.scenario.obstacle import Obstacle
 from dgbench.pipeline.execution import PathFollower
-from dgbench.pipeline.planning_scene import PlanningScene
+from dgbench.collision.planning_scene import PlanningScene
 from dgbench.pipeline.transport import Transport
 from dgbench.scenario.format import Trial
 from dgbench.scenario.setups import HOME

@@ -138,7 +138,7 @@ class _Parts:
             import pybullet  # noqa: F401  (its build banner)
         from ..scenario.grasps import load_grasps
         from ..pipeline.episode import Prebuilt
-        from ..pipeline.planning_scene import warm_up
+        from ..collision.planning_scene import warm_up
         from ..sim.clearance import RobotClearance
 
         warm_up()

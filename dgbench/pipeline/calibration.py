@@ -18,7 +18,7 @@ from .. import kinematics
 from ..scenario.suites import load_setup
 from .clock import PROFILES
 from .perception import Perception
-from .planning_scene import PlanningScene
+from ..collision.planning_scene import PlanningScene
 from .learned_predictor import default_predictor
 
 

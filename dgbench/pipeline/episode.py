@@ -43,7 +43,7 @@ from .grasping import STEPS_PER_FRAME, execute_grasp
 from .grasp_planner import GraspChoice, GraspPlanner, pose_matrix
 from .motion_planner import check_edge
 from .perception import SIZE_NOISE, Perception
-from .planning_scene import PlanningScene
+from ..collision.planning_scene import PlanningScene
 from .learned_predictor import default_predictor
 from .predictor import ConstantVelocity, Predictor, fit_velocity
 from .tools import MeteredTools, plan_charged, predict_charged

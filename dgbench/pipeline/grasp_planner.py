@@ -18,7 +18,7 @@ from .. import kinematics
 from ..geometry import quat_to_matrix
 from ..scenario.grasps import Grasp
 from .clock import Clock, Stopwatch
-from .planning_scene import PlanningScene
+from ..collision.planning_scene import PlanningScene
 
 PRE_GRASP_DISTANCE = 0.08  # m: clear of the object, close enough for a short final approach
 

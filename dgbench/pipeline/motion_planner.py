@@ -45,7 +45,7 @@ from ompl import util as ou
 
 from ..kinematics import JOINT_LOWER, JOINT_UPPER
 from ..seeding import derive_seed
-from .planning_scene import PlanningScene
+from ..collision.planning_scene import PlanningScene
 
 RESOLUTION = 0.05  # rad: largest joint step between checked configurations of an edge
 # RRTConnect's extension length (joint-space Euclidean norm, rad). OMPL's default would be

@@ -376,7 +376,7 @@ def trial_problems(setup: str = "blocks_3_6", trials: int = 5, per_trial: int = 
     from ..scenario.trajectory import Trajectory
     from .clock import Clock
     from .grasp_planner import GraspPlanner
-    from .planning_scene import PlanningScene
+    from ..collision.planning_scene import PlanningScene
 
     grasps = load_grasps()
     out = []
@@ -569,7 +569,7 @@ def grasp_questions(setup: str = "blocks_3_6", trials: int = 5, per_trial: int =
     from ..scenario.trajectory import Trajectory
     from .clock import Clock
     from .grasp_planner import GraspPlanner
-    from .planning_scene import PlanningScene
+    from ..collision.planning_scene import PlanningScene
 
     grasps = load_grasps()
     out = []
