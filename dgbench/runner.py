@@ -111,10 +111,9 @@ def _init(spec: RunSpec) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
     _die_with_parent()
     try:
-        from .sim.assets import suppress_stderr
+        from .sim.assets import import_pybullet_quietly
 
-        with suppress_stderr():  # PyBullet's build banner, printed at import: once per worker otherwise
-            import pybullet  # noqa: F401
+        import_pybullet_quietly()
         _WORKER = _Worker(spec)
     except Exception as e:
         _INIT_ERROR = f"{type(e).__name__}: {e}"

@@ -132,10 +132,9 @@ class _Parts:
 
     @classmethod
     def build(cls) -> _Parts:
-        from ..sim.assets import suppress_stderr
+        from ..sim.assets import import_pybullet_quietly
 
-        with suppress_stderr():
-            import pybullet  # noqa: F401  (its build banner)
+        import_pybullet_quietly()
         from ..scenario.grasps import load_grasps
         from ..pipeline.episode import Prebuilt
         from ..collision.planning_scene import warm_up

@@ -68,19 +68,17 @@ def calibrate(setup: str = "blocks_3_6", trials: int = 10, seed: int = 0) -> lis
 
 
 def _agent_decision(rng) -> float:
-    """The built-in random agent deciding from a full 5-iteration observation (flattened, as
-    a learned agent would read it)."""
-    from agents.random_agent import RandomAgent
-
-    from ..agent import EpisodeInfo, IterationState, Observation
+    """A random decision from a full 5-iteration observation (flattened, as a learned agent
+    would read it): what the built-in random agent does, written here because dgbench never
+    imports the built-in agents."""
+    from ..agent import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE, IterationState, MetaParams, Observation
 
     states = [IterationState.from_array(rng.normal(size=113).astype(np.float32)) for _ in range(5)]
-    agent = RandomAgent()
-    agent.reset(EpisodeInfo("calibration", 0, 0, "mug"))
+    draw = np.random.default_rng(0)
 
     def decide():
         obs = Observation.from_history(states)
         obs.flat()
-        agent.act(obs)
+        MetaParams(float(draw.uniform(*LOOK_AHEAD_RANGE)), float(draw.uniform(*TIME_BUDGET_RANGE)))
 
     return _per_call(decide, 200)

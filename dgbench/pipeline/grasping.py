@@ -68,10 +68,8 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-import pybullet as p
 
-from ..scenario.setups import CONVEYOR_TOP
-from ..sim.world import FALLEN_DROP, KNOCKED_TILT, PHYSICS_DT, World
+from ..sim.world import PHYSICS_DT, SolverIterations, TargetFrame, World
 from .execution import APPROACH_TIME, CLOSE_TIME, GRASP_SOLVER_ITERATIONS, LIFT_HEIGHT, LIFT_TIME, GraspExecution
 from .perception import PERIOD
 
@@ -110,25 +108,13 @@ def unwanted_contact(world: World) -> bool:
 
 
 def held(world: World) -> bool:
-    """The target is held: both pads touch it, or at least two robot links do."""
-    robot = world.robot
-    pads = robot.gripper.pad_links
-    touching = {c[3] for c in p.getContactPoints(bodyA=robot.body, bodyB=world.target, physicsClientId=world.client)}
-    return all(pad in touching for pad in pads) or len(touching) >= 2
+    """The target is held: both pads touch it, or at least two robot links do (`World.held`)."""
+    return world.held()
 
 
 def side_forces(world: World) -> tuple[float, float]:
-    """Total normal force (N) of the left and of the right finger (every link of each) on the
-    target, after the last step."""
-    robot = world.robot
-    left_links, right_links = robot.gripper.finger_links
-    left = right = 0.0
-    for c in p.getContactPoints(bodyA=robot.body, bodyB=world.target, physicsClientId=world.client):
-        if c[3] in left_links:
-            left += c[9]
-        elif c[3] in right_links:
-            right += c[9]
-    return left, right
+    """Total normal force (N) of each finger on the target (`World.finger_forces`)."""
+    return world.finger_forces()
 
 
 def execute_grasp(world: World, robot, local_grasp: np.ndarray, estimated_pose: Callable[[float], np.ndarray],
@@ -168,7 +154,7 @@ def _lift_ended(world: World, robot, grasp_time, steps: int) -> GraspOutcome:
 def _after_failure(world: World, robot, steps: int) -> GraspOutcome:
     """A failed grasp: open, back to the default solver; knocked over if the target lies."""
     robot.gripper.open()
-    p.setPhysicsEngineParameter(numSolverIterations=DEFAULT_SOLVER_ITERATIONS, physicsClientId=world.client)
+    world.set_solver_iterations(DEFAULT_SOLVER_ITERATIONS)
     if world.target_knocked_over():
         return GraspOutcome("knocked_over", None, steps)
     return GraspOutcome("failed", None, steps)
@@ -176,7 +162,7 @@ def _after_failure(world: World, robot, steps: int) -> GraspOutcome:
 
 def _full(world: World, robot, local_grasp, estimated_pose, on_frame) -> GraspOutcome:
     w = world
-    p.setPhysicsEngineParameter(numSolverIterations=GRASP_SOLVER_ITERATIONS, physicsClientId=w.client)
+    w.set_solver_iterations(GRASP_SOLVER_ITERATIONS)
     g = GraspExecution(robot, local_grasp, estimated_pose, w.time)
     grasp_time, steps = None, 0
     while True:
@@ -196,8 +182,8 @@ def _full(world: World, robot, local_grasp, estimated_pose, on_frame) -> GraspOu
 def _fast(world: World, robot, local_grasp, estimated_pose, on_frame) -> GraspOutcome:
     w = world
     g = GraspExecution(robot, local_grasp, estimated_pose, w.time)
-    target = _TargetFrame(w)
-    solver = _Solver(w.client)
+    target = TargetFrame(w)
+    solver = SolverIterations(w)
     grasp_time, steps = None, 0
     touched = False  # has a robot link touched the target yet?
     lift_from = None  # the target's height when the lift began
@@ -212,14 +198,14 @@ def _fast(world: World, robot, local_grasp, estimated_pose, on_frame) -> GraspOu
         if not _step(w, on_frame):
             return GraspOutcome("collision", None, steps)
         if not touched:
-            touched = _touching(w)
+            touched = w.robot_touches_target()
         if phase == "lift":
             height = target.height()
             if lift_from is None:
                 lift_from = height
             if grasp_time is None and height > LIFT_SUCCESS:
                 grasp_time = w.time
-            carried.append(_in_tcp_frame(w, robot))
+            carried.append(w.target_in_tcp_frame())
             settled = (t - g.t_start - APPROACH_TIME - CLOSE_TIME) / LIFT_TIME >= LIFT_SETTLE
             if settled and height - lift_from > LIFT_PROBE and _steady(carried) and min(side_forces(w)) >= HOLD_FORCE:
                 # off the belt and held without slipping: the rest of the lift carries it rigidly
@@ -236,9 +222,7 @@ def _carry(world: World, robot, g: GraspExecution, carried: tuple, target, grasp
     carried at its pose in the gripper, step by step until it is 3 cm up (its grasp time),
     then every `SWEEP_EVERY` steps to the lift's end; an unwanted contact on the way is a
     collision. Leaves the world there (the episode ends either way)."""
-    c = world.client
     end = int(round((g.t_start + APPROACH_TIME + CLOSE_TIME + LIFT_TIME) / PHYSICS_DT))  # the lift's last step
-    rel_pos, rel_orn = carried
     lag = _lift_lag(world, robot, g)
     k = world.steps
     while k < end:
@@ -246,10 +230,7 @@ def _carry(world: World, robot, g: GraspExecution, carried: tuple, target, grasp
         t = k * PHYSICS_DT
         g.step(t)
         robot.set_joints(g.q_last)
-        ls = p.getLinkState(robot.body, robot.gripper.tcp_link, computeForwardKinematics=True, physicsClientId=c)
-        pos, orn = p.multiplyTransforms(ls[0], ls[1], rel_pos, rel_orn)
-        p.resetBasePositionAndOrientation(world.target, pos, orn, physicsClientId=c)
-        p.performCollisionDetection(physicsClientId=c)
+        world.carry_target(carried)
         if unwanted_contact(world):
             return GraspOutcome("collision", None, steps)
         if grasp_time is None and target.height() > LIFT_SUCCESS:
@@ -269,20 +250,6 @@ def _lift_lag(world: World, robot, g: GraspExecution) -> float:
     return max(0.0, world.time - (g.t_start + APPROACH_TIME + CLOSE_TIME + s * LIFT_TIME))
 
 
-def _touching(world: World) -> bool:
-    """Any robot link in contact with the target after the last step."""
-    return bool(p.getContactPoints(bodyA=world.robot.body, bodyB=world.target, physicsClientId=world.client))
-
-
-def _in_tcp_frame(world: World, robot) -> tuple:
-    """The target's base (inertial) pose in the TCP link's inertial frame."""
-    c = world.client
-    ls = p.getLinkState(robot.body, robot.gripper.tcp_link, computeForwardKinematics=True, physicsClientId=c)
-    pos, orn = p.getBasePositionAndOrientation(world.target, physicsClientId=c)
-    inv = p.invertTransform(ls[0], ls[1])
-    return p.multiplyTransforms(*inv, pos, orn)
-
-
 def _steady(carried: list[tuple]) -> bool:
     """Has the target kept its pose in the gripper over the last `STEADY_STEPS` steps (moved
     less than `STEADY_SHIFT` m and turned less than `STEADY_TURN` rad)?"""
@@ -292,40 +259,6 @@ def _steady(carried: list[tuple]) -> bool:
     shift = math.dist(p0, p1)
     dot = min(1.0, abs(sum(a * b for a, b in zip(q0, q1))))
     return shift < STEADY_SHIFT and 2.0 * math.acos(dot) < STEADY_TURN
-
-
-class _TargetFrame:
-    """`World.target_height` and `World.target_knocked_over` with one query a call."""
-
-    def __init__(self, world: World):
-        self.world = world
-        local_pos, local_orn = p.getDynamicsInfo(world.target, -1, physicsClientId=world.client)[3:5]
-        self.inv = p.invertTransform(local_pos, local_orn)
-        self.cos_knocked = math.cos(KNOCKED_TILT)
-
-    def pose(self):
-        pos, orn = p.getBasePositionAndOrientation(self.world.target, physicsClientId=self.world.client)
-        return p.multiplyTransforms(pos, orn, *self.inv)
-
-    def height(self) -> float:
-        return self.pose()[0][2] - CONVEYOR_TOP
-
-    def knocked_over(self) -> bool:
-        pos, (x, y, z, w) = self.pose()
-        up = 1.0 - 2.0 * (x * x + y * y) / (x * x + y * y + z * z + w * w)  # the frame's z axis . world z
-        return up < self.cos_knocked or pos[2] - CONVEYOR_TOP < -FALLEN_DROP
-
-
-class _Solver:
-    """The solver's iteration count, set only when it changes."""
-
-    def __init__(self, client: int):
-        self.client, self.n = client, None
-
-    def set(self, n: int) -> None:
-        if n != self.n:
-            p.setPhysicsEngineParameter(numSolverIterations=n, physicsClientId=self.client)
-            self.n = n
 
 
 __all__ = ["GraspOutcome", "MODELS", "execute_grasp", "held", "side_forces", "unwanted_contact"]

@@ -129,6 +129,13 @@ def suppress_stderr() -> Iterator[None]:
         yield
 
 
+def import_pybullet_quietly() -> None:
+    """Import PyBullet without its build banner (printed on stderr at import: once per worker
+    process otherwise)."""
+    with suppress_stderr():
+        import pybullet  # noqa: F401
+
+
 @contextlib.contextmanager
 def _silenced(stream) -> Iterator[None]:
     try:

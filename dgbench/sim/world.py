@@ -229,6 +229,88 @@ class World:
         out += [c for o in self.obstacles for c in self._contacts(self.target, o)]
         return [c for c in out if c.distance < -1e-3]
 
+    # ------------------------------------------------------------ the grasp's tests and moves
+    # (raw PyBullet queries, called step by step while grasping: dgbench.pipeline.grasping)
+
+    def held(self) -> bool:
+        """The target is held: both pads touch it, or at least two robot links do."""
+        robot = self.robot
+        pads = robot.gripper.pad_links
+        touching = {c[3] for c in p.getContactPoints(bodyA=robot.body, bodyB=self.target, physicsClientId=self.client)}
+        return all(pad in touching for pad in pads) or len(touching) >= 2
+
+    def finger_forces(self) -> tuple[float, float]:
+        """Total normal force (N) of the left and of the right finger (every link of each) on the
+        target, after the last step."""
+        robot = self.robot
+        left_links, right_links = robot.gripper.finger_links
+        left = right = 0.0
+        for c in p.getContactPoints(bodyA=robot.body, bodyB=self.target, physicsClientId=self.client):
+            if c[3] in left_links:
+                left += c[9]
+            elif c[3] in right_links:
+                right += c[9]
+        return left, right
+
+    def robot_touches_target(self) -> bool:
+        """Any robot link in contact with the target after the last step."""
+        return bool(p.getContactPoints(bodyA=self.robot.body, bodyB=self.target, physicsClientId=self.client))
+
+    def set_solver_iterations(self, n: int) -> None:
+        p.setPhysicsEngineParameter(numSolverIterations=n, physicsClientId=self.client)
+
+    def target_in_tcp_frame(self) -> tuple:
+        """The target's base (inertial) pose in the TCP link's inertial frame."""
+        c, robot = self.client, self.robot
+        ls = p.getLinkState(robot.body, robot.gripper.tcp_link, computeForwardKinematics=True, physicsClientId=c)
+        pos, orn = p.getBasePositionAndOrientation(self.target, physicsClientId=c)
+        inv = p.invertTransform(ls[0], ls[1])
+        return p.multiplyTransforms(*inv, pos, orn)
+
+    def carry_target(self, in_tcp: tuple) -> None:
+        """Put the target at pose `in_tcp` (`target_in_tcp_frame`) in the TCP link's frame, as it
+        stands now, and update the contacts (no step)."""
+        c, robot = self.client, self.robot
+        rel_pos, rel_orn = in_tcp
+        ls = p.getLinkState(robot.body, robot.gripper.tcp_link, computeForwardKinematics=True, physicsClientId=c)
+        pos, orn = p.multiplyTransforms(ls[0], ls[1], rel_pos, rel_orn)
+        p.resetBasePositionAndOrientation(self.target, pos, orn, physicsClientId=c)
+        p.performCollisionDetection(physicsClientId=c)
+
     def close(self) -> None:
         if self.owns_client:
             p.disconnect(self.client)
+
+
+class TargetFrame:
+    """`World.target_height` and `World.target_knocked_over` with one query a call."""
+
+    def __init__(self, world: World):
+        self.world = world
+        local_pos, local_orn = p.getDynamicsInfo(world.target, -1, physicsClientId=world.client)[3:5]
+        self.inv = p.invertTransform(local_pos, local_orn)
+        self.cos_knocked = math.cos(KNOCKED_TILT)
+
+    def pose(self):
+        pos, orn = p.getBasePositionAndOrientation(self.world.target, physicsClientId=self.world.client)
+        return p.multiplyTransforms(pos, orn, *self.inv)
+
+    def height(self) -> float:
+        return self.pose()[0][2] - CONVEYOR_TOP
+
+    def knocked_over(self) -> bool:
+        pos, (x, y, z, w) = self.pose()
+        up = 1.0 - 2.0 * (x * x + y * y) / (x * x + y * y + z * z + w * w)  # the frame's z axis . world z
+        return up < self.cos_knocked or pos[2] - CONVEYOR_TOP < -FALLEN_DROP
+
+
+class SolverIterations:
+    """The solver's iteration count, set only when it changes."""
+
+    def __init__(self, world: World):
+        self.world, self.n = world, None
+
+    def set(self, n: int) -> None:
+        if n != self.n:
+            self.world.set_solver_iterations(n)
+            self.n = n
