@@ -20,9 +20,8 @@ from __future__ import annotations
 
 import math
 
-from dgbench.agent import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE, Agent, MetaParams, Observation, Tools
-
 from agents.grid_search import read_tuned
+from dgbench.agent import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE, Agent, MetaParams, Observation, Tools
 
 
 def segment_centres(segments: int) -> tuple[float, ...]:

@@ -31,7 +31,7 @@ FIXED_LOOK_AHEAD, FIXED_BUDGET = 2.0, 1.0
 
 
 def _label(look_ahead: float, budget: float) -> str:
-    from dgbench.agent import prepare_agent
+    from dgbench.plugins import prepare_agent
 
     return prepare_agent("fixed", {"look_ahead": look_ahead, "time_budget": budget}).label
 

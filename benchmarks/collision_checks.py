@@ -106,9 +106,9 @@ def _measure(scene, qs: np.ndarray, repeat: int) -> dict:
 
 
 def main() -> None:
+    from dgbench.collision.planning_scene import PlanningScene
     from dgbench.pipeline import motion_planner as mp
     from dgbench.pipeline.episode import PLANNING_MARGIN, inflated
-    from dgbench.collision.planning_scene import PlanningScene
     from dgbench.scenario.suites import load_setup
 
     ap = argparse.ArgumentParser()

@@ -308,12 +308,12 @@ def main() -> None:
         print(json.dumps(write_summary()["summary"], indent=1))
         return
 
-    from dgbench.agent import prepare_agent
-    from dgbench.scenario.grasps import load_grasps
-    from dgbench.pipeline.episode import Prebuilt
     from dgbench.collision.planning_scene import warm_up
-    from dgbench.sim.assets import robot_urdf, suppress_stderr
+    from dgbench.pipeline.episode import Prebuilt
+    from dgbench.plugins import prepare_agent
+    from dgbench.scenario.grasps import load_grasps
     from dgbench.scenario.suites import load_setup
+    from dgbench.sim.assets import robot_urdf, suppress_stderr
 
     with suppress_stderr():
         import pybullet  # noqa: F401

@@ -27,16 +27,17 @@ import sys
 import tempfile
 from pathlib import Path
 
+
 def record(setup: str, agent_name: str, n_trials: int, path: Path) -> int:
     """Run the episodes (each in a fork) and pickle [(kernel args, (n, 6) configurations)]."""
-    from dgbench.agent import prepare_agent
-    from dgbench.scenario.grasps import load_grasps
+    from dgbench.collision.planning_scene import warm_up
     from dgbench.pipeline.episode import Prebuilt, run_episode
     from dgbench.pipeline.motion_planner import seed_ompl
-    from dgbench.collision.planning_scene import warm_up
+    from dgbench.plugins import prepare_agent
+    from dgbench.scenario.grasps import load_grasps
+    from dgbench.scenario.suites import load_setup
     from dgbench.seeding import derive_seed
     from dgbench.sim.assets import robot_urdf
-    from dgbench.scenario.suites import load_setup
 
     spec = prepare_agent(agent_name, {})
     agent, grasps = spec.build(), load_grasps()

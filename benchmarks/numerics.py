@@ -31,8 +31,8 @@ VARIANTS = {
 
 def _child(out: str, trial_ids: list[int]) -> None:
     """Runs the trials through the runner's own worker and pickles their rows."""
-    from dgbench.agent import prepare_agent
     from dgbench.pipeline.clock import COST_MODEL
+    from dgbench.plugins import prepare_agent
     from dgbench.runner import LocalPool, RunSpec, benchmark_version
     from dgbench.scenario.suites import load_setup
 

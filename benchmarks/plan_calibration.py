@@ -48,9 +48,8 @@ import sys
 import time
 from pathlib import Path
 
-from forking import forked  # benchmarks/forking.py, beside this script
-
 import numpy as np
+from forking import forked  # benchmarks/forking.py, beside this script
 
 BUDGET = 4.0  # s, both planners
 SETUPS = ("blocks_3_6", "cluttered_household")
@@ -101,11 +100,11 @@ def _episode_problems(setup: str, trial, agent, label: str, grasps, prebuilt, pe
 
 
 def collect(setups, trials: int, per_trial: int, path: Path, console) -> dict:
-    from dgbench.agent import prepare_agent
-    from dgbench.scenario.grasps import load_grasps
     from dgbench.collision.planning_scene import warm_up
-    from dgbench.sim.assets import robot_urdf
+    from dgbench.plugins import prepare_agent
+    from dgbench.scenario.grasps import load_grasps
     from dgbench.scenario.suites import load_setup
+    from dgbench.sim.assets import robot_urdf
 
     spec = prepare_agent("fixed", {"look_ahead": 2, "time_budget": 1})
     agent, grasps = spec.build(), load_grasps()
@@ -179,8 +178,8 @@ def load_problems(path: Path) -> tuple[list[dict], dict]:
 
 def evaluate(problems, cache_file: Path, console, budget_clock: str = "wall") -> None:
     """Both planners on each problem not yet in any cache file; one JSON line per problem."""
-    from dgbench.pipeline.motion_planner import plan, seed_ompl
     from dgbench.collision.planning_scene import PlanningScene
+    from dgbench.pipeline.motion_planner import plan, seed_ompl
     from dgbench.pipeline.reference import ReferenceChecker, birrt
 
     done = {row["index"] for row in read_cache(cache_file.parent)}

@@ -107,10 +107,8 @@ def _instrument(timers: _Timers) -> None:
 
     from dgbench import kinematics
     from dgbench.collision import planning_scene
-    from dgbench.pipeline import predictor
+    from dgbench.pipeline import episode, predictor
     from dgbench.sim import world
-
-    from dgbench.pipeline import episode
 
     pybullet.stepSimulation = timers.physics(pybullet.stepSimulation)
     episode.Episode._execute_grasp = timers.grasp_phase(episode.Episode._execute_grasp)
@@ -198,10 +196,10 @@ def profile(setup: str, agent_name: str, params: dict, n_trials: int, progress: 
     """Figures for the first `n_trials` trials of `setup`, one core, one episode after another."""
     from rich.progress import Progress
 
-    from dgbench.agent import prepare_agent
+    from dgbench.plugins import prepare_agent
     from dgbench.scenario.grasps import load_grasps
-    from dgbench.sim.assets import robot_urdf
     from dgbench.scenario.suites import load_setup
+    from dgbench.sim.assets import robot_urdf
 
     spec = prepare_agent(agent_name, params)
     agent, grasps = spec.build(), load_grasps()
@@ -249,7 +247,7 @@ def profile(setup: str, agent_name: str, params: dict, n_trials: int, progress: 
 
 def scaling(setup: str, agent_name: str, params: dict, n_trials: int, workers: list[int]) -> list[dict]:
     """Throughput through the runner (LocalPool) with each worker count, wall clock."""
-    from dgbench.agent import prepare_agent
+    from dgbench.plugins import prepare_agent
     from dgbench.runner import LocalPool, RunSpec, run
 
     spec = prepare_agent(agent_name, params)
@@ -304,7 +302,7 @@ def _table(figs: list[tuple[str, dict]]):
 def main() -> None:
     from rich.console import Console
 
-    from dgbench.agent import parse_param_args
+    from dgbench.plugins import parse_param_args
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--setup", default="blocks_3_6")

@@ -12,8 +12,8 @@ import time
 import numpy as np
 
 from dgbench.scenario.setups import MAIN_SETUPS
-from dgbench.sim.world import World
 from dgbench.scenario.suites import load_setup
+from dgbench.sim.world import World
 
 
 def main() -> None:

@@ -18,6 +18,7 @@ from .pipeline.clock import DEFAULT_PROFILE, PROFILES, profile
 from .scenario.format import ScenarioError
 from .scenario.setups import SETUPS, SUITE_SEED
 
+
 def _console(stderr: bool = False) -> Console:
     """Rich's console; piped into a file or a log it would assume 80 columns and squeeze the
     score tables, so it gets 160 there unless COLUMNS says otherwise."""
@@ -119,8 +120,8 @@ def make_scenarios(setups, seed, out_dir, trials, workers, check) -> None:
 @click.option("--size", type=(int, int), default=(960, 720), show_default=True, help="Image width and height in pixels.")
 def show(setup, trial_id, out_png, directory, size) -> None:
     """Renders one trial headless to a PNG: robot at its start, obstacles, target, conveyor path."""
-    from .sim.render import render_trial
     from .scenario.suites import load_setup
+    from .sim.render import render_trial
 
     try:
         s = load_setup(setup, directory)
@@ -180,7 +181,7 @@ def _calibrate_reference(setup: str) -> None:
 @main.command("list-agents")
 def list_agents_cmd() -> None:
     """Every registered agent (built-ins and installed plugins), with where it comes from."""
-    from .agent import agent_parameters, list_agents
+    from .plugins import agent_parameters, list_agents
 
     table = Table(title="dgbench agents (entry-point group dgbench.agents; or --agent path/to/file.py:Class)")
     for col in ("agent", "parameters", "from"):
@@ -218,7 +219,8 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
     """Runs an agent on a setup's frozen trials; resumes where a previous run stopped."""
     import os
 
-    from .agent import AgentError, parse_param_args, prepare_agent
+    from .agent import AgentError
+    from .plugins import parse_param_args, prepare_agent
     from .runner import LocalPool, RunSpec, benchmark_version
     from .runner import run as run_trials
     from .scenario.suites import load_setup
@@ -274,8 +276,9 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
               help="Also draw leaderboard.png beside the leaderboard (linked from it).")
 def score(results_dir, against, exclude_mismatched, leaderboard, plot) -> None:
     """Success rates (95% Wilson interval) and grasping times per setup and agent; LEADERBOARD.md."""
+    from .results.score import load_paper_table, paired, render_paired, render_scores, write_leaderboard
+    from .results.score import score as score_runs
     from .results.store import ResultsError
-    from .results.score import load_paper_table, paired, render_paired, render_scores, score as score_runs, write_leaderboard
 
     try:
         s = score_runs(results_dir, exclude_mismatched=exclude_mismatched)
@@ -313,8 +316,8 @@ def diff(a, b, ignore, iterations) -> None:
     Under the virtual clock a rerun with the same numerics reproduces every field, so this
     checks a rerun against the committed rows: dgbench diff results/S/A.parquet mine/S/A.parquet.
     """
-    from .results.store import ResultsError
     from .results.diff import diff_runs
+    from .results.store import ResultsError
 
     try:
         d = diff_runs(a, b, tuple(ignore), iterations)
@@ -399,7 +402,8 @@ def replay(run, trial_id, out, size, every) -> None:
 
     E.g. dgbench replay results/cluttered_household/grid_search.parquet --trial 3 --out episode.gif
     """
-    from .replay import ReplayOptions, replay as replay_trial
+    from .replay import ReplayOptions
+    from .replay import replay as replay_trial
     from .results.store import ResultsError
 
     try:
@@ -501,8 +505,8 @@ def sweep_obstacles(agents, trials, workers, out_dir, figure, plot_only) -> None
 @_sweep_plot_only
 def sweep_fig5(setup, centre, trials, workers, out_dir, figure, others_dir, plot_only) -> None:
     """One meta-parameter at the tuned pair, the other varied (fixed runs, resumable), success and grasping time."""
-    from .results.store import ResultsError
     from .results.score import score as score_runs
+    from .results.store import ResultsError
     from .results.sweep_plot import draw_fig5
     from .sweeps import fig5_points, summary, tuned_centre
     from .tuning.tuned import TunedFileError

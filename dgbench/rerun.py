@@ -31,7 +31,7 @@ def _cost_of(meta: RunMeta) -> str:
 
 
 def _agent_of(meta: RunMeta) -> tuple[str, dict]:
-    from .agent import parse_param_args
+    from .plugins import parse_param_args
 
     words = shlex.split(meta.agent_spec)
     if not words:

@@ -71,10 +71,10 @@ class _Worker:
     """State of one worker process (built once per process by the pool initialiser)."""
 
     def __init__(self, spec: RunSpec):
-        from .agent import make_agent
-        from .scenario.grasps import load_grasps
         from .pipeline.clock import profile
         from .pipeline.episode import EpisodeConfig
+        from .plugins import make_agent
+        from .scenario.grasps import load_grasps
         from .scenario.suites import load_setup
 
         if spec.numerics and fingerprint() != spec.numerics:
@@ -84,9 +84,9 @@ class _Worker:
         self.grasps = load_grasps()
         self.config = EpisodeConfig(clock=spec.clock, cost=profile(spec.cost), benchmark_version=spec.benchmark_version)
         self.agent = make_agent(spec.agent_spec, spec.agent_params)
-        from .sim.robot import Robot  # noqa: F401  (warm the URDF cache before forking)
         from .collision.planning_scene import warm_up
         from .sim.assets import robot_urdf
+        from .sim.robot import Robot  # noqa: F401  (warm the URDF cache before forking)
 
         robot_urdf()
         warm_up()

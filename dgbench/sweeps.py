@@ -64,8 +64,8 @@ def fig5_points(setup: str, centre: tuple[float, float]) -> list[Point]:
 def run_points(points: list[Point], trials: int, out_dir: str | Path, workers: int,
                on_progress: Callable[[SweepProgress], None] | None = None) -> None:
     """Runs (or resumes) the first `trials` trials of every point into `out_dir`."""
-    from .agent import prepare_agent
     from .pipeline.clock import COST_MODEL
+    from .plugins import prepare_agent
     from .runner import LocalPool, RunSpec, benchmark_version, run
     from .scenario.suites import load_setup
 

@@ -8,17 +8,16 @@ import pickle
 import re
 import subprocess
 import sys
-import tomllib
 from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
 import pytest
+import tomllib
 
 import dgbench.agent.observation as observation_module
 from dgbench.agent import (
     FLAT_DIM,
-    GROUP,
     HISTORY,
     OBS_DIM,
     OBS_LAYOUT,
@@ -31,14 +30,10 @@ from dgbench.agent import (
     Observation,
     ToolsUnavailable,
     agent_label,
-    list_agents,
-    make_agent,
     pad_obstacles,
-    parse_param_args,
-    prepare_agent,
-    resolve,
     sanitize,
 )
+from dgbench.plugins import GROUP, list_agents, make_agent, parse_param_args, prepare_agent, resolve
 
 ROOT = Path(__file__).resolve().parents[1]
 SLICES = dict(OBS_LAYOUT)

@@ -11,7 +11,8 @@ import pytest
 from agents.online_ik import OnlineIKAgent, segment_centres
 from agents.online_reachability import OnlineReachabilityAgent, reachability
 from dgbench import __version__
-from dgbench.agent import AgentError, GraspIK, IterationState, MetaParams, Observation, PlanOutcome, Tools, make_agent
+from dgbench.agent import AgentError, GraspIK, IterationState, MetaParams, Observation, PlanOutcome, Tools
+from dgbench.plugins import make_agent
 from dgbench.tuning import tuned as tf
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -156,10 +157,10 @@ def test_baseline_agents_import_nothing_of_the_simulator():
 
 @pytest.fixture(scope="module")
 def episode_parts():
-    from dgbench.scenario.grasps import load_grasps
     from dgbench.pipeline.clock import COST_MODEL
     from dgbench.pipeline.episode import EpisodeConfig, run_episode
     from dgbench.scenario.format import Trial
+    from dgbench.scenario.grasps import load_grasps
     from dgbench.scenario.setups import HOME
     from dgbench.scenario.trajectory import TrajectoryParams
 

@@ -11,11 +11,11 @@ import pytest
 
 from dgbench import kinematics as K
 from dgbench.collision import broad_phase as bp
+from dgbench.collision.planning_scene import PlanningScene
 from dgbench.pipeline import motion_planner as mp
 from dgbench.pipeline.episode import PLANNING_MARGIN, inflated
-from dgbench.collision.planning_scene import PlanningScene
-from dgbench.sim.robot import _collision_vertices
 from dgbench.scenario.suites import load_setup
+from dgbench.sim.robot import _collision_vertices
 
 SETUPS = ("blocks_3_6", "blocks_7_9", "household", "cluttered_household")
 HOME = np.array([0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0])

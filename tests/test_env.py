@@ -22,9 +22,9 @@ gym = pytest.importorskip("gymnasium")
 
 import dgbench  # noqa: E402
 from dgbench.learning.env import ENV_ID, MetaControlEnv, _ompl_used  # noqa: E402
-from dgbench.seeding import train_seed  # noqa: E402
 from dgbench.scenario.setups import SETUPS, training_trial  # noqa: E402
 from dgbench.scenario.suites import load_setup  # noqa: E402
+from dgbench.seeding import train_seed  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 ACTION = np.array([2.0, 1.0], np.float32)

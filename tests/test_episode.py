@@ -6,14 +6,14 @@ import pytest
 
 from agents.fixed import FixedAgent
 from dgbench.agent import Agent, MetaParams
-from dgbench.scenario.grasps import load_grasps
-from dgbench.scenario.obstacle import Obstacle
 from dgbench.pipeline.clock import COST_MODEL, CostModel
 from dgbench.pipeline.episode import EpisodeConfig, run_episode
 from dgbench.scenario.format import Trial
+from dgbench.scenario.grasps import load_grasps
+from dgbench.scenario.obstacle import Obstacle
 from dgbench.scenario.setups import HOME
-from dgbench.sim.world import PHYSICS_DT
 from dgbench.scenario.trajectory import TrajectoryParams
+from dgbench.sim.world import PHYSICS_DT
 
 GRASPS = load_grasps()
 

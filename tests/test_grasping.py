@@ -12,15 +12,15 @@ import pytest
 
 from dgbench import kinematics
 from dgbench.geometry import yaw_quat
-from dgbench.scenario.grasps import load_grasps
 from dgbench.pipeline import grasping
 from dgbench.pipeline.execution import GRASP_SOLVER_ITERATIONS, GraspExecution
 from dgbench.pipeline.grasp_planner import PRE_GRASP_DISTANCE, backed_off, grasp_matrix, pose_matrix
 from dgbench.pipeline.grasping import GraspOutcome, execute_grasp, side_forces
 from dgbench.scenario.format import Trial
+from dgbench.scenario.grasps import load_grasps
 from dgbench.scenario.setups import HOME
-from dgbench.sim.world import PHYSICS_DT, World
 from dgbench.scenario.trajectory import TrajectoryParams
+from dgbench.sim.world import PHYSICS_DT, World
 
 GRASPS = load_grasps()
 

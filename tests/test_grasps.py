@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from dgbench.scenario import grasps as G
 from dgbench.geometry import quat_to_matrix
+from dgbench.scenario import grasps as G
 from dgbench.scenario.objects import OBJECTS, object_by_name
 from dgbench.sim import grasp_check
 

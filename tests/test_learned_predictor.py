@@ -13,8 +13,16 @@ from dgbench.learning import predictor_data
 from dgbench.learning.predictor_data import DataSpec, generate, make_batch, sample_histories
 from dgbench.learning.predictor_eval import CURVED, case_errors, eval_cases
 from dgbench.pipeline.kalman import KalmanPredictor
-from dgbench.pipeline.learned_predictor import (HISTORY_LEN, N_INPUTS, MLPWeights, WeightsError,
-                                                default_predictor, history_features, right_aligned, shipped_weights_path)
+from dgbench.pipeline.learned_predictor import (
+    HISTORY_LEN,
+    N_INPUTS,
+    MLPWeights,
+    WeightsError,
+    default_predictor,
+    history_features,
+    right_aligned,
+    shipped_weights_path,
+)
 from dgbench.pipeline.perception import PERIOD, RATE_HZ, Perception, PoseHistory
 from dgbench.pipeline.predictor import ConstantVelocity
 from dgbench.scenario.trajectory import KINDS, Trajectory, TrajectoryParams

@@ -12,7 +12,13 @@ from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
 
 from dgbench.agent import ACTION_HIGH, ACTION_LOW, FLAT_DIM, IterationState, MetaParams, Observation  # noqa: E402
 from dgbench.learning.mc_train import (  # noqa: E402
-    TrainConfig, TrainingError, VariantAction, read_log, read_meta, resolve_fixed, train,
+    TrainConfig,
+    TrainingError,
+    VariantAction,
+    read_log,
+    read_meta,
+    resolve_fixed,
+    train,
 )
 from dgbench.learning.ppo import GAMMA, LstmExtractor, StdSchedule, build_ppo, std_at  # noqa: E402
 

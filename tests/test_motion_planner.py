@@ -13,10 +13,10 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from dgbench.scenario.obstacle import Obstacle
-from dgbench.pipeline import motion_planner as mp
 from dgbench.collision import planning_scene as ps
 from dgbench.collision.planning_scene import PlanningScene
+from dgbench.pipeline import motion_planner as mp
+from dgbench.scenario.obstacle import Obstacle
 
 HOME = np.array([0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0])
 # A wall on the +x half-axis, ground to 1.5 m. Joint 1 cannot wrap, so going from pan -2.8

@@ -9,10 +9,10 @@ import math
 import numpy as np
 import pytest
 
+from dgbench.collision.planning_scene import PlanningScene
 from dgbench.kinematics import JOINT_LOWER, JOINT_UPPER
 from dgbench.pipeline import reference
 from dgbench.pipeline.motion_planner import RESOLUTION
-from dgbench.collision.planning_scene import PlanningScene
 from dgbench.pipeline.reference import ReferenceChecker, Timing, birrt
 from dgbench.scenario.suites import load_setup
 

@@ -13,11 +13,11 @@ from pathlib import Path
 
 import pytest
 
-from dgbench.agent import prepare_agent
 from dgbench.numerics import fingerprint, pinnable
+from dgbench.pipeline.clock import COST_MODEL
+from dgbench.plugins import prepare_agent
 from dgbench.results.diff import same_value  # what `dgbench diff` compares
 from dgbench.results.store import read_iterations, read_run_meta, read_trials
-from dgbench.pipeline.clock import COST_MODEL
 from dgbench.runner import LocalPool, RunSpec, benchmark_version
 from dgbench.scenario.suites import load_setup
 

@@ -90,7 +90,6 @@ def test_agent_from_a_file_runs_in_workers(tmp_path):
 
 def test_iteration_policies_keep_the_trial_rows_and_only_their_iterations(reference, tmp_path, monkeypatch):
     import dgbench.results.store
-
     from dgbench.results.store import read_run_meta
 
     monkeypatch.setattr(dgbench.results.store, "SAMPLE_TRIALS", 1)  # "sample" keeps trial 0 only

@@ -6,9 +6,9 @@ import pytest
 
 from dgbench.scenario import format as scenario
 from dgbench.scenario.format import ScenarioError
+from dgbench.scenario.setups import MAIN_SETUPS, SETUPS, generate_suite
 from dgbench.scenario.suites import load_file
 from dgbench.seeding import eval_seed, train_seed
-from dgbench.scenario.setups import MAIN_SETUPS, SETUPS, generate_suite
 
 
 def free(q, obstacles):  # a checker that accepts everything: file-format tests need no robot

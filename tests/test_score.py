@@ -8,7 +8,6 @@ import pytest
 from rich.console import Console
 from scipy.stats import binomtest
 
-from dgbench.results.store import ResultsError, ResultStore, RunMeta, TrialRow, trials_table
 from dgbench.results.score import (
     PAPER_HEADING,
     SCORE_SCHEMA,
@@ -24,6 +23,7 @@ from dgbench.results.score import (
     score,
     wilson_interval,
 )
+from dgbench.results.store import ResultsError, ResultStore, RunMeta, TrialRow, trials_table
 
 
 def trial(tid, outcome, agent, setup="blocks_3_6", version="v1", grasp=None):

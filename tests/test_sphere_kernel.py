@@ -35,10 +35,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dgbench.kinematics import JOINT_UPPER
-from dgbench.pipeline.episode import PLANNING_MARGIN, inflated
 from dgbench.collision.planning_scene import PlanningScene
 from dgbench.collision.sphere_kernel import COLLIDING, FREE, UNDECIDED
+from dgbench.kinematics import JOINT_UPPER
+from dgbench.pipeline.episode import PLANNING_MARGIN, inflated
 from dgbench.scenario.suites import load_setup
 
 FIXTURE = Path(__file__).parent / "data" / "sphere_kernel_verdicts.npz"

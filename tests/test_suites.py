@@ -13,15 +13,15 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from dgbench.scenario import format as scenario
 from dgbench.geometry import quat_to_matrix
+from dgbench.scenario import format as scenario
 from dgbench.scenario.generate import build_suites
 from dgbench.scenario.objects import OBJECTS
-from dgbench.seeding import eval_seed
 from dgbench.scenario.setups import CONVEYOR_TOP, MAIN_SETUPS, SETUPS, SUITE_SEED, generate_trial
-from dgbench.sim.clearance import RobotClearance
 from dgbench.scenario.suites import load_setup, scenarios_dir, setup_path
 from dgbench.scenario.trajectory import Trajectory
+from dgbench.seeding import eval_seed
+from dgbench.sim.clearance import RobotClearance
 
 # The paper's Appendix table, written out again on purpose (not imported from the code).
 PAPER = {

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 
 from dgbench import kinematics
-from dgbench.scenario.obstacle import Obstacle
-from dgbench.pipeline.execution import PathFollower
 from dgbench.collision.planning_scene import PlanningScene
+from dgbench.pipeline.execution import PathFollower
 from dgbench.pipeline.transport import Transport
 from dgbench.scenario.format import Trial
+from dgbench.scenario.obstacle import Obstacle
 from dgbench.scenario.setups import HOME
-from dgbench.sim.world import PHYSICS_DT, World
 from dgbench.scenario.trajectory import TrajectoryParams
+from dgbench.sim.world import PHYSICS_DT, World
 
 
 def world_of(kind="linear", obstacles=(), start=HOME):

@@ -11,11 +11,22 @@ import pytest
 from agents.bo import BOAgent
 from agents.grid_search import GridSearchAgent, read_tuned
 from dgbench import __version__
-from dgbench.agent import AgentError, MetaParams, make_agent, prepare_agent
+from dgbench.agent import AgentError, MetaParams
+from dgbench.plugins import make_agent, prepare_agent
 from dgbench.scenario.format import Scenario, save
 from dgbench.scenario.suites import load_setup
 from dgbench.tuning import tuned as tf
-from dgbench.tuning.grid import HEATMAPS, GridSpec, PairScore, best, fine_values, grid_values, neighbour_tests, run_grid, scores_table
+from dgbench.tuning.grid import (
+    HEATMAPS,
+    GridSpec,
+    PairScore,
+    best,
+    fine_values,
+    grid_values,
+    neighbour_tests,
+    run_grid,
+    scores_table,
+)
 from dgbench.tuning.grid import protocol as grid_protocol
 from dgbench.tuning.grid import to_tuned as grid_tuned
 

@@ -8,12 +8,12 @@ import pybullet as p
 import pytest
 
 from dgbench import kinematics
-from dgbench.scenario.obstacle import Obstacle
 from dgbench.scenario.format import Trial
+from dgbench.scenario.obstacle import Obstacle
 from dgbench.scenario.setups import CONVEYOR_TOP, HOME, SETUPS
-from dgbench.sim.world import PHYSICS_DT, World
 from dgbench.scenario.suites import load_setup
 from dgbench.scenario.trajectory import TrajectoryParams
+from dgbench.sim.world import PHYSICS_DT, World
 
 
 def trial(kind="linear", obstacles=(), start=HOME, obj="tomato_soup_can", speed=0.05):

@@ -2,7 +2,8 @@
 
 An agent is a class with ``reset(info: EpisodeInfo)`` and ``act(obs: Observation) -> MetaParams``
 (subclass `Agent`), registered under the entry-point group ``dgbench.agents`` or loaded from
-``path/to/file.py:ClassName``. It sees the paper's state for the last 5 iterations
+``path/to/file.py:ClassName`` (the host's side of that, finding and building agents, is
+`dgbench.plugins`). It sees the paper's state for the last 5 iterations
 (`Observation`, layout in `dgbench.agent.observation`) and may call metered `Tools`
 (``obs.tools``), every call charged to the episode clock.
 """
@@ -24,26 +25,12 @@ from .observation import (
     pad_obstacles,
 )
 from .params import ACTION_HIGH, ACTION_LOW, LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE, MetaParams, sanitize
-from .registry import (
-    GROUP,
-    AgentSource,
-    AgentSpec,
-    ParamSpec,
-    agent_parameters,
-    convert_params,
-    list_agents,
-    make_agent,
-    parse_param_args,
-    prepare_agent,
-    resolve,
-)
 from .tools import GraspIK, NullTools, PlanOutcome, Tools, ToolsUnavailable, check_pose, check_seconds
 
 __all__ = [
     "ACTION_HIGH",
     "ACTION_LOW",
     "FLAT_DIM",
-    "GROUP",
     "HISTORY",
     "LOOK_AHEAD_RANGE",
     "MAX_OBSTACLES",
@@ -54,8 +41,6 @@ __all__ = [
     "TIME_BUDGET_RANGE",
     "Agent",
     "AgentError",
-    "AgentSource",
-    "AgentSpec",
     "EpisodeInfo",
     "GraspIK",
     "GraspSearch",
@@ -63,20 +48,12 @@ __all__ = [
     "MetaParams",
     "NullTools",
     "Observation",
-    "ParamSpec",
     "PlanOutcome",
     "Tools",
     "ToolsUnavailable",
     "agent_label",
-    "agent_parameters",
     "check_pose",
     "check_seconds",
-    "convert_params",
-    "list_agents",
-    "make_agent",
     "pad_obstacles",
-    "parse_param_args",
-    "prepare_agent",
-    "resolve",
     "sanitize",
 ]

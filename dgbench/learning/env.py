@@ -93,8 +93,8 @@ def _serve_episode(conn: Connection, setup: str, index: int, parts: _Parts) -> N
     """In a fresh child: seed OMPL first, then serve one episode's observations over ``conn``."""
     from ..pipeline.episode import Episode, EpisodeConfig
     from ..pipeline.motion_planner import seed_ompl
-    from ..seeding import derive_seed
     from ..scenario.setups import training_trial
+    from ..seeding import derive_seed
 
     try:
         trial = training_trial(SETUPS[setup], index, parts.checker)
@@ -135,9 +135,9 @@ class _Parts:
         from ..sim.assets import import_pybullet_quietly
 
         import_pybullet_quietly()
-        from ..scenario.grasps import load_grasps
-        from ..pipeline.episode import Prebuilt
         from ..collision.planning_scene import warm_up
+        from ..pipeline.episode import Prebuilt
+        from ..scenario.grasps import load_grasps
         from ..sim.clearance import RobotClearance
 
         warm_up()

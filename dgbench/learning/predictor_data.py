@@ -25,9 +25,9 @@ import numpy as np
 
 from ..pipeline.learned_predictor import HISTORY_LEN, MAX_HORIZON, encode_targets, history_features
 from ..pipeline.perception import POSITION_NOISE, RATE_HZ
-from ..seeding import rng_for, train_seed
 from ..scenario.setups import CONVEYOR_TOP
 from ..scenario.trajectory import KINDS, Trajectory, TrajectoryParams, sample_params
+from ..seeding import rng_for, train_seed
 
 SPLITS = ("train", "val")
 

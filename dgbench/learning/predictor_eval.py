@@ -27,12 +27,19 @@ import numpy as np
 
 from ..geometry import yaw_quat
 from ..pipeline.kalman import KalmanPredictor
-from ..pipeline.learned_predictor import (Z_FRAMES, MLPPredictor, MLPWeights, decode_outputs, history_features,
-                                          right_aligned, yaw_rotate)
+from ..pipeline.learned_predictor import (
+    Z_FRAMES,
+    MLPPredictor,
+    MLPWeights,
+    decode_outputs,
+    history_features,
+    right_aligned,
+    yaw_rotate,
+)
 from ..pipeline.perception import HISTORY_LEN, PERIOD, RATE_HZ, Perception, PoseHistory
 from ..pipeline.predictor import MAX_LOOK_AHEAD, ConstantVelocity, Predictor
-from ..seeding import eval_seed, rng_for
 from ..scenario.trajectory import KINDS, Trajectory
+from ..seeding import eval_seed, rng_for
 from .predictor_data import draw_trajectory, trajectory_seed
 
 TABLE_LOOK_AHEADS = np.arange(0.0, MAX_LOOK_AHEAD + 1e-9, 1.0)

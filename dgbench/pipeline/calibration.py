@@ -15,11 +15,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import kinematics
+from ..collision.planning_scene import PlanningScene
 from ..scenario.suites import load_setup
 from .clock import PROFILES
-from .perception import Perception
-from ..collision.planning_scene import PlanningScene
 from .learned_predictor import default_predictor
+from .perception import Perception
 
 
 @dataclass(frozen=True)

@@ -31,20 +31,20 @@ import numpy as np
 
 from ..agent import Agent, AgentError, EpisodeInfo, GraspSearch, IterationState, Observation, pad_obstacles, sanitize
 from ..agent.observation import MAX_OBSTACLES
+from ..collision.planning_scene import PlanningScene
 from ..geometry import matrix_to_quat
-from ..scenario.grasps import Grasp
 from ..results.store import IterationRow, TrialRow
 from ..scenario.format import Trial
+from ..scenario.grasps import Grasp
 from ..seeding import derive_seed, rng_for
 from ..sim.world import PHYSICS_DT, World, WorldBase
 from .clock import COST_MODEL, Clock, CostModel, Stopwatch
 from .execution import PathFollower, grasp_ready
-from .grasping import STEPS_PER_FRAME, execute_grasp
 from .grasp_planner import GraspChoice, GraspPlanner, pose_matrix
+from .grasping import STEPS_PER_FRAME, execute_grasp
+from .learned_predictor import default_predictor
 from .motion_planner import check_edge
 from .perception import SIZE_NOISE, Perception
-from ..collision.planning_scene import PlanningScene
-from .learned_predictor import default_predictor
 from .predictor import ConstantVelocity, Predictor, fit_velocity
 from .tools import MeteredTools, plan_charged, predict_charged
 from .transport import Transport

@@ -15,10 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import kinematics
+from ..collision.planning_scene import PlanningScene
 from ..geometry import quat_to_matrix
 from ..scenario.grasps import Grasp
 from .clock import Clock, Stopwatch
-from ..collision.planning_scene import PlanningScene
 
 PRE_GRASP_DISTANCE = 0.08  # m: clear of the object, close enough for a short final approach
 

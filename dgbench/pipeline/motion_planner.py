@@ -43,9 +43,9 @@ from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
 
+from ..collision.planning_scene import PlanningScene
 from ..kinematics import JOINT_LOWER, JOINT_UPPER
 from ..seeding import derive_seed
-from ..collision.planning_scene import PlanningScene
 
 RESOLUTION = 0.05  # rad: largest joint step between checked configurations of an edge
 # RRTConnect's extension length (joint-space Euclidean norm, rad). OMPL's default would be

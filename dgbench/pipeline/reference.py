@@ -368,15 +368,15 @@ def trial_problems(setup: str = "blocks_3_6", trials: int = 5, per_trial: int = 
     chooses for the target at ``per_trial`` times along its trajectory (2 s apart from 1 s),
     each goal then the start of the next, as an arm chasing the target would plan.
     """
+    from ..collision.planning_scene import PlanningScene
     from ..geometry import yaw_quat
-    from ..scenario.grasps import load_grasps
     from ..kinematics import fk
+    from ..scenario.grasps import load_grasps
     from ..scenario.setups import CONVEYOR_TOP
     from ..scenario.suites import load_setup
     from ..scenario.trajectory import Trajectory
     from .clock import Clock
     from .grasp_planner import GraspPlanner
-    from ..collision.planning_scene import PlanningScene
 
     grasps = load_grasps()
     out = []
@@ -561,15 +561,15 @@ def grasp_questions(setup: str = "blocks_3_6", trials: int = 5, per_trial: int =
     is taken to be at its pre-grasp configuration for the next question (and that grasp is
     the one kept), as an arm chasing the target would be.
     """
+    from ..collision.planning_scene import PlanningScene
     from ..geometry import yaw_quat
-    from ..scenario.grasps import load_grasps
     from ..kinematics import fk
+    from ..scenario.grasps import load_grasps
     from ..scenario.setups import CONVEYOR_TOP
     from ..scenario.suites import load_setup
     from ..scenario.trajectory import Trajectory
     from .clock import Clock
     from .grasp_planner import GraspPlanner
-    from ..collision.planning_scene import PlanningScene
 
     grasps = load_grasps()
     out = []

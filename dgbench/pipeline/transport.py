@@ -25,10 +25,10 @@ import math
 
 import numpy as np
 
+from ..collision.planning_scene import PlanningScene
 from ..scenario.obstacle import Obstacle
 from ..sim.world import PHYSICS_DT, World
 from .execution import PathFollower
-from ..collision.planning_scene import PlanningScene
 
 NEAR = 0.05  # m: a link this close to the target's bounding box switches to full dynamics
 RIDE_TOLERANCE = (0.003, math.radians(1.0))  # (m, rad) off the riding pose: back to kinematic

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from ..seeding import eval_seed
 from . import format as scenario_format
 from .format import Scenario
-from ..seeding import eval_seed
 from .setups import SETUPS, SUITE_SEED, generate_trial
 
 CHUNK = 50

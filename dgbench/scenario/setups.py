@@ -28,11 +28,11 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .exclusion import CORRIDOR_HALF_WIDTH, CORRIDOR_HEIGHT, hits_base, hits_corridor
 from ..geometry import random_quat, yaw_quat
-from .obstacle import Obstacle
-from .format import Scenario, Trial
 from ..seeding import eval_seed, rng_for, train_seed
+from .exclusion import CORRIDOR_HALF_WIDTH, CORRIDOR_HEIGHT, hits_base, hits_corridor
+from .format import Scenario, Trial
+from .obstacle import Obstacle
 from .trajectory import SPACING, Trajectory, TrajectoryParams, sample_params
 
 #: Is the robot at configuration q free of these obstacles (and of itself and the ground)?

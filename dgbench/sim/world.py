@@ -16,8 +16,8 @@ import numpy as np
 import pybullet as p
 
 from ..geometry import quat_to_matrix, yaw_quat
-from ..scenario.objects import object_by_name
 from ..scenario.format import Trial
+from ..scenario.objects import object_by_name
 from ..scenario.setups import CONVEYOR_TOP
 from ..scenario.trajectory import Trajectory
 from .bodies import create_conveyor, create_object, create_obstacle, frame_pose, reset_frame_pose

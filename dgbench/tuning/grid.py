@@ -31,10 +31,11 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from ..agent import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE, prepare_agent
+from ..agent import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE
+from ..plugins import prepare_agent
+from ..results.score import wilson_interval
 from ..results.store import OUTCOMES, ResultStore, read_table, write_parquet
 from ..runner import LocalPool, RunProgress, RunSpec, TrialOutput, benchmark_version, run
-from ..results.score import wilson_interval
 
 HEATMAPS = {"success_rate": "grid_success_rate.png", "grasp_time_mean": "grid_grasp_time.png"}
 RUNS = "runs"

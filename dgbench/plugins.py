@@ -30,9 +30,9 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from .base import Agent
-from .errors import AgentError
-from .label import agent_label
+from .agent.base import Agent
+from .agent.errors import AgentError
+from .agent.label import agent_label
 
 GROUP = "dgbench.agents"
 FILE_FORM = "path/to/file.py:ClassName"
