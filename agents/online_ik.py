@@ -20,8 +20,7 @@ from __future__ import annotations
 
 import math
 
-from agents.grid_search import read_tuned
-from dgbench.agent import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE, Agent, MetaParams, Observation, Tools
+from dgbench.agent import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE, Agent, MetaParams, Observation, Tools, tuned_pair
 
 
 def segment_centres(segments: int) -> tuple[float, ...]:
@@ -37,7 +36,7 @@ def grid_time_budget(time_budget: float | None, tuned: str | None, allow_stale: 
     """`time_budget` if given (checked), else the grid search's tuned one."""
     if time_budget is None:
         try:
-            return read_tuned("grid_search", tuned, allow_stale).time_budget
+            return tuned_pair("grid_search", tuned, allow_stale).time_budget
         except ValueError as e:
             raise ValueError(f"{e} (or give the time budget: --param time_budget=SECONDS)") from None
     t = float(time_budget)

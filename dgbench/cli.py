@@ -285,7 +285,7 @@ def score(results_dir, against, exclude_mismatched, leaderboard, plot) -> None:
     except ResultsError as e:
         _fail(str(e))
     render_scores(console, s)
-    from .tuning.tuned import leaderboard_lines
+    from .agent.tuned import leaderboard_lines
 
     paper = load_paper_table()
     figure = None
@@ -505,11 +505,11 @@ def sweep_obstacles(agents, trials, workers, out_dir, figure, plot_only) -> None
 @_sweep_plot_only
 def sweep_fig5(setup, centre, trials, workers, out_dir, figure, others_dir, plot_only) -> None:
     """One meta-parameter at the tuned pair, the other varied (fixed runs, resumable), success and grasping time."""
+    from .agent.tuned import TunedFileError
     from .results.score import score as score_runs
     from .results.store import ResultsError
     from .results.sweep_plot import draw_fig5
     from .sweeps import fig5_points, summary, tuned_centre
-    from .tuning.tuned import TunedFileError
 
     try:
         centre = tuple(centre) if centre else tuned_centre()
@@ -712,13 +712,13 @@ def tune() -> None:
 
 
 def _tuned_default(method: str) -> Path:
-    from .tuning.tuned import default_path
+    from .agent.tuned import default_path
 
     return default_path(method)
 
 
 def _may_replace(path: Path, protocol, force: bool) -> None:
-    from .tuning.tuned import TunedFileError, check_replace
+    from .agent.tuned import TunedFileError, check_replace
 
     try:
         check_replace(path, protocol, force)
@@ -727,7 +727,7 @@ def _may_replace(path: Path, protocol, force: bool) -> None:
 
 
 def _write_tuned(record, path: Path, force: bool) -> None:
-    from .tuning.tuned import protocol_text, write
+    from .agent.tuned import protocol_text, write
 
     _may_replace(path, record.protocol, force)
     write(record, path)
@@ -838,8 +838,8 @@ def tune_bo(setup, iterations, trials, seed, initial, workers, out_dir, tuned_pa
     """SMAC3 (random forest, expected improvement) over the action space; history, best pair (resumable)."""
     import os
 
+    from .agent.tuned import Protocol
     from .tuning.bo import BOSpec, run_bo, to_tuned
-    from .tuning.tuned import Protocol
 
     spec = BOSpec(setup, iterations, trials, seed, initial, scenarios_dir=str(scenarios) if scenarios else None)
     out_dir = out_dir or Path("results/tuning/bo") / setup

@@ -104,7 +104,7 @@ def summary(out_dir: str | Path) -> pa.Table:
 
 def tuned_centre() -> tuple[float, float]:
     """The grid search's tuned pair (dgbench/data/tuned/grid_search.json)."""
-    from .tuning.tuned import default_path, read
+    from .agent.tuned import default_path, read
 
     t = read(default_path("grid_search"), "grid_search")
     return t.look_ahead, t.time_budget

@@ -12,8 +12,8 @@ from agents.online_ik import OnlineIKAgent, segment_centres
 from agents.online_reachability import OnlineReachabilityAgent, reachability
 from dgbench import __version__
 from dgbench.agent import AgentError, GraspIK, IterationState, MetaParams, Observation, PlanOutcome, Tools
+from dgbench.agent import tuned as tf
 from dgbench.plugins import make_agent
-from dgbench.tuning import tuned as tf
 
 ROOT = Path(__file__).resolve().parent.parent
 CENTRES = (4 / 3, 4.0, 20 / 3)

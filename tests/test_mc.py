@@ -113,7 +113,7 @@ def test_variant_wrapper_maps_actions(variant, given, expected):
 
 
 def test_fixed_value_needs_an_option_or_the_tuned_file(monkeypatch, tmp_path):
-    import dgbench.tuning.tuned as tuned
+    import dgbench.agent.tuned as tuned
 
     monkeypatch.setattr(tuned, "default_path", lambda method: tmp_path / "grid_search.json")
     assert resolve_fixed("tl") == {}
@@ -211,7 +211,7 @@ def test_agent_without_checkpoint_says_how_to_make_one():
 def test_cli_train_mc_needs_a_fixed_value(monkeypatch, tmp_path):
     from click.testing import CliRunner
 
-    import dgbench.tuning.tuned as tuned
+    import dgbench.agent.tuned as tuned
     from dgbench.cli import main
 
     monkeypatch.setattr(tuned, "default_path", lambda method: tmp_path / "grid_search.json")
@@ -222,7 +222,7 @@ def test_cli_train_mc_needs_a_fixed_value(monkeypatch, tmp_path):
 
 
 def test_resume_keeps_the_checkpoints_fixed_value(monkeypatch, tmp_path):
-    import dgbench.tuning.tuned as tuned
+    import dgbench.agent.tuned as tuned
 
     monkeypatch.setattr(tuned, "default_path", lambda method: tmp_path / "grid_search.json")  # no tuned file
     out = tmp_path / "mc_l" / "seed_0"

@@ -9,13 +9,13 @@ import pyarrow.parquet as pq
 import pytest
 
 from agents.bo import BOAgent
-from agents.grid_search import GridSearchAgent, read_tuned
+from agents.grid_search import GridSearchAgent
 from dgbench import __version__
 from dgbench.agent import AgentError, MetaParams
+from dgbench.agent import tuned as tf
 from dgbench.plugins import make_agent, prepare_agent
 from dgbench.scenario.format import Scenario, save
 from dgbench.scenario.suites import load_setup
-from dgbench.tuning import tuned as tf
 from dgbench.tuning.grid import (
     HEATMAPS,
     GridSpec,
@@ -49,7 +49,7 @@ def test_tuned_file_round_trip_and_the_agents_read_the_same_pair(tmp_path):
     assert dataclasses.replace(back, date="") == dataclasses.replace(record(look_ahead=2.286, time_budget=1.5), date="")
     assert (back.time_budget, back.protocol, back.objective.value) == (1.5, tf.Protocol(2000, 8), 0.7)
     assert not back.reduced and "paper protocol" in tf.protocol_text("grid_search", back.protocol)
-    assert read_tuned("grid_search", str(path)).look_ahead == 2.286
+    assert tf.tuned_pair("grid_search", str(path)).look_ahead == 2.286
     agent = GridSearchAgent(tuned=str(path))
     assert agent.act(None) == MetaParams(2.286, 1.5)
     bo = tf.write(record("bo", 0.82, 0.78, trials=50), tmp_path / "bo.json")
@@ -69,9 +69,9 @@ def test_grid_search_agent_without_its_file_fails_naming_the_file_and_the_comman
 
 
 @pytest.mark.parametrize("edit, message", [
-    (lambda d: "{not json", "not readable JSON"),
+    (lambda d: "{not json", "not valid JSON"),
     (lambda d: {**d, "format": "other/9"}, "format 'other/9'"),
-    (lambda d: {**d, "method": "bo"}, "holds a 'bo' result"),
+    (lambda d: {**d, "method": "bo"}, "holds a bo result"),
     (lambda d: {k: v for k, v in d.items() if k != "pair"}, "missing field 'pair'"),
     (lambda d: {**d, "pair": {"look_ahead": 9.5, "time_budget": 1.0}}, r"'pair.look_ahead' = 9.5"),
     (lambda d: {**d, "pair": {"look_ahead": 2.0, "time_budget": "1"}}, r"'pair.time_budget' = '1'"),
@@ -82,7 +82,7 @@ def test_malformed_tuned_files_are_refused_naming_the_file_and_field(tmp_path, e
     bad = edit(good)
     path.write_text(bad if isinstance(bad, str) else json.dumps(bad))
     with pytest.raises(ValueError, match=message) as agent_error:
-        read_tuned("grid_search", str(path))
+        tf.tuned_pair("grid_search", str(path))
     assert str(path) in str(agent_error.value)
     with pytest.raises(tf.TunedFileError) as full:  # the full validator refuses every one of them too
         tf.read(path, "grid_search")

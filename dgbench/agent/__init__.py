@@ -26,6 +26,7 @@ from .observation import (
 )
 from .params import ACTION_HIGH, ACTION_LOW, LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE, MetaParams, sanitize
 from .tools import GraspIK, NullTools, PlanOutcome, Tools, ToolsUnavailable, check_pose, check_seconds
+from .tuned import Tuned, TunedFileError, tuned_pair
 
 __all__ = [
     "ACTION_HIGH",
@@ -51,9 +52,12 @@ __all__ = [
     "PlanOutcome",
     "Tools",
     "ToolsUnavailable",
+    "Tuned",
+    "TunedFileError",
     "agent_label",
     "check_pose",
     "check_seconds",
     "pad_obstacles",
     "sanitize",
+    "tuned_pair",
 ]

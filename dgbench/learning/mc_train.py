@@ -67,7 +67,7 @@ def resolve_fixed(variant: str, look_ahead: float | None = None, time_budget: fl
         return {}
     given = look_ahead if need == "look_ahead" else time_budget
     if given is None:
-        from ..tuning.tuned import COMMANDS, TunedFileError, default_path, read
+        from ..agent.tuned import COMMANDS, TunedFileError, default_path, read
 
         path = default_path("grid_search")
         option = "--fixed-look-ahead" if need == "look_ahead" else "--fixed-time-budget"

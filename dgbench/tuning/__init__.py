@@ -1,8 +1,8 @@
-"""Tuning the fixed baselines: grid search and BO over (look-ahead, time budget), and their tuned files.
+"""Tuning the fixed baselines: grid search and BO over (look-ahead, time budget).
 
-`grid` evaluates a grid of fixed pairs through the runner (resumable), `bo` runs SMAC3 over
-the same space with each evaluation a runner run, and `tuned` reads and writes the small
-versioned files (``dgbench/data/tuned/<method>.json``) that the ``grid_search`` and ``bo``
-agents read. Nothing is imported here, so that `tuned` (standard library only) can be used
-without the simulator or SMAC.
+`grid` evaluates a grid of fixed pairs through the runner (resumable) and `bo` runs SMAC3 over
+the same space, each evaluation a runner run; both write the small versioned tuned file
+(``dgbench/data/tuned/<method>.json``) whose format, reader and writer are the agent API's
+(`dgbench.agent.tuned`), since the ``grid_search`` and ``bo`` agents read it. Nothing is
+imported here.
 """

@@ -388,7 +388,7 @@ def _score_of(row: dict) -> PairScore:
 
 def command(spec: BOSpec, out_dir: str | os.PathLike) -> str:
     """The command that reproduces (or resumes) this optimisation."""
-    from .tuned import shown_path
+    from ..agent.tuned import shown_path
 
     scen = f" --scenarios {spec.scenarios_dir}" if spec.scenarios_dir else ""
     return (f"dgbench tune bo --setup {spec.setup} --iterations {spec.iterations} --trials {spec.trials} "
@@ -398,7 +398,7 @@ def command(spec: BOSpec, out_dir: str | os.PathLike) -> str:
 def to_tuned(spec: BOSpec, result: BOResult, out_dir: str | os.PathLike):
     """The tuned-file record of a finished optimisation (`dgbench.tuning.tuned`)."""
     from .. import __version__
-    from .tuned import Objective, Protocol, Tuned, shown_path
+    from ..agent.tuned import Objective, Protocol, Tuned, shown_path
 
     b = result.best
     return Tuned(

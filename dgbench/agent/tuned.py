@@ -19,10 +19,9 @@ Layout (``FORMAT`` = ``dgbench.tuned/1``)::
      "benchmark_version": "suite-….cost-….dgbench-0.2.0", "dgbench_version": "0.2.0", "clock": "virtual",
      "command": "dgbench tune grid …", "date": "2025-01-01T00:00:00Z", "summary": "path/of/the/summary.parquet"}
 
-The agents parse the few fields they need themselves (they import only the agent API;
-``agents/grid_search.py``); this module is the writer and the full validator, and the tests
-check that both read the same files the same way. Standard library only, so that scoring
-may import it without the simulator.
+It is part of the agent API: the agents read their pair with `tuned_pair` (the full
+validator, plus the version rule), `dgbench tune` writes with `write`. Standard library only,
+so that agents and scoring may import it without the simulator.
 """
 
 from __future__ import annotations
@@ -34,9 +33,10 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
+from .params import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE
+
 FORMAT = "dgbench.tuned/1"
 METHODS = ("grid_search", "bo")
-LOOK_AHEAD_MAX, TIME_BUDGET_MAX = 8.0, 4.0  # the action space (dgbench.agent.params), s
 COMMANDS = {"grid_search": "dgbench tune grid --setup blocks_3_6", "bo": "dgbench tune bo --setup blocks_3_6"}
 
 
@@ -260,13 +260,35 @@ def read(path: str | os.PathLike, method: str | None = None) -> Tuned:
     )
     return Tuned(
         method=found, setup=_text(raw, "setup", path),
-        look_ahead=_number(pair, "look_ahead", path, "pair.", 0.0, LOOK_AHEAD_MAX),
-        time_budget=_number(pair, "time_budget", path, "pair.", 0.0, TIME_BUDGET_MAX),
+        look_ahead=_number(pair, "look_ahead", path, "pair.", 0.0, LOOK_AHEAD_RANGE[1]),
+        time_budget=_number(pair, "time_budget", path, "pair.", 0.0, TIME_BUDGET_RANGE[1]),
         objective=objective, protocol=protocol,
         benchmark_version=_text(raw, "benchmark_version", path), dgbench_version=_text(raw, "dgbench_version", path),
         clock=_text(raw, "clock", path), command=_text(raw, "command", path), date=_text(raw, "date", path),
         summary=str(raw.get("summary", "")),
     )
+
+
+def tuned_pair(method: str, path: str | os.PathLike | None = None, allow_stale: bool = False) -> Tuned:
+    """The validated tuned file an agent of `method` runs (default: the package's).
+
+    Refused (TunedFileError, a ValueError the registry reports as the agent's) when missing,
+    naming the command that makes it; when malformed; and when tuned under another dgbench
+    version unless `allow_stale`: the pair that was best then need not be best now.
+    """
+    from .. import __version__
+
+    p = Path(path) if path else default_path(method)
+    if not p.exists():
+        raise TunedFileError(f"no tuned pair: {p} does not exist. Make it with `{COMMANDS[method]}`, "
+                             "or point to another file with --param tuned=path/to/file.json")
+    t = read(p, method)
+    if t.dgbench_version != __version__ and not allow_stale:
+        raise TunedFileError(
+            f"{p} was tuned under dgbench {t.dgbench_version} (benchmark {t.benchmark_version}), this is dgbench "
+            f"{__version__}: re-tune with `{COMMANDS[method]}`, or pass --param allow_stale=true to run with the old "
+            "pair anyway (its results are then labelled with allow_stale=true)")
+    return t
 
 
 def check_replace(path: str | os.PathLike, protocol: Protocol, force: bool = False) -> None:
