@@ -21,8 +21,6 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
-import torch
-from torch import nn
 
 from dgbench.agent import ACTION_HIGH, ACTION_LOW, HISTORY, OBS_DIM, Agent, MetaParams, Observation
 
@@ -33,20 +31,37 @@ def default_checkpoint(variant: str) -> Path:
     return Path(str(resources.files("dgbench").joinpath("data", "mc", f"{variant}.zip")))
 
 
-class _Actor(nn.Module):
-    def __init__(self, n_out: int, hidden: int = 64):
-        super().__init__()
-        self.lstm = nn.LSTM(OBS_DIM, hidden, batch_first=True)
-        self.fc = nn.Sequential(nn.Linear(hidden, hidden), nn.Tanh())
-        self.mean = nn.Linear(hidden, n_out)
-
-    def forward(self, flat: torch.Tensor) -> torch.Tensor:
-        out, _ = self.lstm(flat.reshape(-1, HISTORY, OBS_DIM))
-        return self.mean(self.fc(out[:, -1]))
+def _torch():
+    """torch, which the meta-controllers need and a plain install leaves out (``pip install 'dgbench[learning]'``)."""
+    try:
+        import torch
+    except ImportError:
+        raise ValueError("the meta-controller agents need torch: pip install 'dgbench[learning]'") from None
+    return torch
 
 
-def load_actor(path: str | Path, variant: str) -> tuple[_Actor, dict]:
+def _actor(n_out: int, hidden: int = 64):
+    """The actor: LSTM over the 5 iterations, FC + tanh, the mean layer."""
+    torch = _torch()
+    nn = torch.nn
+
+    class Actor(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.lstm = nn.LSTM(OBS_DIM, hidden, batch_first=True)
+            self.fc = nn.Sequential(nn.Linear(hidden, hidden), nn.Tanh())
+            self.mean = nn.Linear(hidden, n_out)
+
+        def forward(self, flat):
+            out, _ = self.lstm(flat.reshape(-1, HISTORY, OBS_DIM))
+            return self.mean(self.fc(out[:, -1]))
+
+    return Actor()
+
+
+def load_actor(path: str | Path, variant: str) -> tuple[object, dict]:
     """The actor and the dgbench record of a `dgbench train mc` checkpoint; ValueError naming what is wrong."""
+    torch = _torch()
     path = Path(path)
     if not path.exists():
         raise ValueError(f"mc_{variant}: no checkpoint at {path}. Train one with "
@@ -61,7 +76,7 @@ def load_actor(path: str | Path, variant: str) -> tuple[_Actor, dict]:
     if meta.get("variant") != variant:
         raise ValueError(f"{path} is a mc_{meta.get('variant')} checkpoint; this agent is mc_{variant}")
     n_out = len(meta["controls"])
-    actor = _Actor(n_out)
+    actor = _actor(n_out)
     prefix = "mlp_extractor.actor."
     mine = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
     mine.update({f"mean.{k[len('action_net.'):]}": v for k, v in state.items() if k.startswith("action_net.")})
@@ -79,6 +94,7 @@ class MetaControllerAgent(Agent):
     variant = "tl"
 
     def __init__(self, checkpoint: str | None = None) -> None:
+        self._torch = _torch()
         self.checkpoint = str(checkpoint) if checkpoint else str(default_checkpoint(self.variant))
         self._actor, meta = load_actor(self.checkpoint, self.variant)
         self._controls = [NAMES.index(c) for c in meta["controls"]]
@@ -88,6 +104,7 @@ class MetaControllerAgent(Agent):
             raise ValueError(f"{self.checkpoint}: mc_{self.variant} checkpoint without its fixed value")
 
     def act(self, obs: Observation) -> MetaParams:
+        torch = self._torch
         with torch.no_grad():
             mean = self._actor(torch.as_tensor(obs.flat(), dtype=torch.float32)).numpy().reshape(-1)
         a = self._full.copy()

@@ -33,7 +33,9 @@ err_console = _console(stderr=True)
 
 
 def _fail(message: str, code: int = 2):
-    err_console.print(f"[bold red]error:[/] {message}")
+    from rich.markup import escape
+
+    err_console.print(f"[bold red]error:[/] {escape(str(message))}")  # a message's [brackets] are text
     sys.exit(code)
 
 

@@ -287,7 +287,8 @@ def make_agent(spec: str, params: Mapping[str, object] | None = None) -> Agent:
     try:
         return source.cls(**kwargs)
     except (TypeError, ValueError) as e:
-        raise AgentError(source.name, f"invalid parameters {kwargs}: {e}") from e
+        given = f"parameters {kwargs}: " if kwargs else ""
+        raise AgentError(source.name, f"{given}{e}") from e
 
 
 @dataclass(frozen=True)

@@ -294,7 +294,7 @@ def test_bad_params_give_clear_errors(builtins):
         make_agent("fixed", {"look_ahead": "two", "time_budget": "1"})
     with pytest.raises(AgentError, match=r"agent 'fixed': missing required parameter\(s\) time_budget"):
         make_agent("fixed", {"look_ahead": "2"})
-    with pytest.raises(AgentError, match=r"agent 'fixed': invalid parameters.*look_ahead=9.0 is outside \[0, 8\]"):
+    with pytest.raises(AgentError, match=r"agent 'fixed': parameters .*look_ahead=9.0 is outside \[0, 8\]"):
         make_agent("fixed", {"look_ahead": "9", "time_budget": "1"})
     with pytest.raises(AgentError, match=r"agent 'random': unknown parameter 'x'; accepted parameters: none"):
         make_agent("random", {"x": "1"})
