@@ -31,15 +31,11 @@ VARIANTS = {
 
 def _child(out: str, trial_ids: list[int]) -> None:
     """Runs the trials through the runner's own worker and pickles their rows."""
-    from dgbench.pipeline.clock import COST_MODEL
     from dgbench.plugins import prepare_agent
-    from dgbench.runner import LocalPool, RunSpec, benchmark_version
-    from dgbench.scenario.suites import load_setup
+    from dgbench.runner import LocalPool, RunSpec
 
     agent = prepare_agent("fixed", {"look_ahead": 2, "time_budget": 1})
-    suite = load_setup("blocks_3_6")
-    spec = RunSpec("blocks_3_6", "fixed", dict(agent.params), agent.label,
-                   benchmark_version=benchmark_version(suite.checksum, COST_MODEL.version))
+    spec = RunSpec("blocks_3_6", agent)
     rows = {o.trial_id: (o.row.to_dict(), [r.to_dict() for r in o.iterations]) for o in LocalPool(1).run(spec, trial_ids)}
     Path(out).write_bytes(pickle.dumps(rows))
 

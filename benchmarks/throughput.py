@@ -254,8 +254,7 @@ def scaling(setup: str, agent_name: str, params: dict, n_trials: int, workers: l
     out = []
     for k in workers:
         with tempfile.TemporaryDirectory() as tmp:
-            rs = RunSpec(setup=setup, agent_spec=agent_name, agent_params=dict(spec.params), agent_label=spec.label,
-                         benchmark_version="bench")
+            rs = RunSpec(setup, spec)
             t0 = time.perf_counter()
             run(rs, n_trials, tmp, LocalPool(k))
             wall = time.perf_counter() - t0

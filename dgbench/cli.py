@@ -14,7 +14,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from . import __version__
-from .pipeline.clock import DEFAULT_PROFILE, PROFILES, profile
+from .pipeline.clock import DEFAULT_PROFILE, PROFILES
 from .scenario.format import ScenarioError
 from .scenario.setups import SETUPS, SUITE_SEED
 
@@ -223,7 +223,7 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
 
     from .agent import AgentError
     from .plugins import parse_param_args, prepare_agent
-    from .runner import LocalPool, RunSpec, benchmark_version
+    from .runner import LocalPool, RunSpec
     from .runner import run as run_trials
     from .scenario.suites import load_setup
 
@@ -237,8 +237,7 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
         _fail(str(e))
     n = min(trials or len(suite.trials), len(suite.trials))
     workers = workers or os.cpu_count() or 1
-    rs = RunSpec(setup, agent_spec, dict(spec.params), spec.label, clock, str(scenarios) if scenarios else None,
-                 benchmark_version(suite.checksum, profile(cost).version), cost=cost, iterations=iterations)
+    rs = RunSpec(setup, spec, clock, str(scenarios) if scenarios else None, cost=cost, iterations=iterations)
     console.print(f"[bold]{spec.label}[/] on [bold]{setup}[/]: {n} trials, {workers} workers, {clock} clock, "
                   f"{cost} cost profile, iterations {iterations} ({spec.origin})")
     _warn_numerics()

@@ -59,9 +59,17 @@ def spec_of(run: str | Path) -> RunSpec:
     if here != meta.benchmark_version:
         raise ResultsError(f"{path}: benchmark version {meta.benchmark_version}, this dgbench runs {here}: a rerun "
                            "would not reproduce its rows (check out the dgbench that made it)")
-    agent, params = _agent_of(meta)
-    return RunSpec(meta.setup, agent, params, meta.agent, meta.clock, None, meta.benchmark_version,
-                   numerics=meta.numerics, cost=cost, iterations="full")
+    from .plugins import AgentError, prepare_agent
+
+    name, params = _agent_of(meta)
+    try:
+        agent = prepare_agent(name, params, check=False)
+    except (AgentError, ValueError) as e:
+        raise ResultsError(f"{path}: cannot rebuild its agent: {e}") from e
+    if agent.label != meta.agent:
+        raise ResultsError(f"{path}: its agent {name} with {params} is labelled {agent.label} here, the run says {meta.agent}")
+    return RunSpec(meta.setup, agent, meta.clock, None, cost=cost, iterations="full",
+                   benchmark_version=meta.benchmark_version, numerics=meta.numerics)
 
 
 def rerun(run: str | Path, trial_ids: list[int], workers: int = 1) -> list[TrialOutput]:

@@ -20,11 +20,12 @@ import signal
 import time
 import traceback
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 from . import __version__
 from .numerics import fingerprint
+from .plugins import AgentSpec
 from .results.store import ITERATION_POLICIES, IterationRow, ResultStore, RunMeta, TrialRow, keeps_iterations
 
 BATCH_SECONDS = 2.0  # flush finished trials to disk at least this often
@@ -33,22 +34,39 @@ BATCH_TRIALS = 25
 
 @dataclass(frozen=True)
 class RunSpec:
-    """Everything a worker needs to run trials of one (setup, agent) pair."""
+    """Everything a worker needs to run trials of one (setup, agent) pair. The agent travels whole
+    (a resolved `AgentSpec`: name, converted parameters, label); the benchmark version is the
+    runner's to compute (`resolved`): a caller leaves it empty, or gives one to be checked."""
 
     setup: str
-    agent_spec: str  # registry name or path/to/file.py:Class
-    agent_params: dict = field(default_factory=dict)
-    agent_label: str = ""
+    agent: AgentSpec
     clock: str = "virtual"
     scenarios_dir: str | None = None
-    benchmark_version: str = ""
-    numerics: str = ""  # the driver's numerics.fingerprint(); a worker with other numerics refuses to start
     cost: str = "paper"  # the virtual clock's cost profile (clock.PROFILES)
     iterations: str = "full"  # which trials' iteration rows are stored (results.ITERATION_POLICIES); rows are the same
+    benchmark_version: str = ""  # suite checksum + cost profile + dgbench: filled in by `resolved`
+    numerics: str = ""  # the driver's numerics.fingerprint(); a worker with other numerics refuses to start
 
     def __post_init__(self):
         if self.iterations not in ITERATION_POLICIES:
             raise ValueError(f"iterations={self.iterations!r}: one of {', '.join(ITERATION_POLICIES)}")
+
+    @property
+    def agent_label(self) -> str:
+        """The results' name of the agent with its parameters (`AgentSpec.label`)."""
+        return self.agent.label
+
+
+def resolved(spec: RunSpec) -> RunSpec:
+    """`spec` with its benchmark version (and the driver's numerics) filled in; a version given
+    that is not this code's is refused (RuntimeError): rows of two versions never mix."""
+    from .pipeline.clock import profile
+    from .scenario.suites import load_setup
+
+    here = benchmark_version(load_setup(spec.setup, spec.scenarios_dir).checksum, profile(spec.cost).version)
+    if spec.benchmark_version and spec.benchmark_version != here:
+        raise RuntimeError(f"the run asks for benchmark version {spec.benchmark_version}; this dgbench runs {here}")
+    return replace(spec, benchmark_version=here, numerics=spec.numerics or fingerprint())
 
 
 @dataclass(frozen=True)
@@ -73,7 +91,6 @@ class _Worker:
     def __init__(self, spec: RunSpec):
         from .pipeline.clock import profile
         from .pipeline.episode import EpisodeConfig
-        from .plugins import make_agent
         from .scenario.grasps import load_grasps
         from .scenario.suites import load_setup
 
@@ -83,7 +100,7 @@ class _Worker:
         self.scenario = load_setup(spec.setup, spec.scenarios_dir)
         self.grasps = load_grasps()
         self.config = EpisodeConfig(clock=spec.clock, cost=profile(spec.cost), benchmark_version=spec.benchmark_version)
-        self.agent = make_agent(spec.agent_spec, spec.agent_params)
+        self.agent = spec.agent.build()
         from .collision.planning_scene import warm_up
         from .sim.assets import robot_urdf
         from .sim.robot import Robot  # noqa: F401  (warm the URDF cache before forking)
@@ -198,6 +215,7 @@ class LocalPool:
     def run(self, spec: RunSpec, trial_ids: list[int]) -> Iterator[TrialOutput]:
         if not trial_ids:
             return
+        spec = resolved(spec)
         ctx = mp.get_context("spawn")
         with ctx.Pool(self.workers, initializer=_init, initargs=(spec,)) as pool:
             yield from pool.imap_unordered(run_trial, trial_ids, chunksize=1)
@@ -208,7 +226,7 @@ def run_in_worker(spec: RunSpec, episode: Callable[..., TrialOutput], trial_id: 
     first), with ``episode(worker, trial_id, *args)`` in the child in place of the plain episode:
     e.g. one that renders as it goes. ``episode`` must be importable (it is pickled by name)."""
     ctx = mp.get_context("spawn")
-    with ctx.Pool(1, initializer=_init, initargs=(spec,)) as pool:
+    with ctx.Pool(1, initializer=_init, initargs=(resolved(spec),)) as pool:
         return pool.apply(_forked, (episode, trial_id, *args))
 
 
@@ -230,9 +248,9 @@ class RunProgress:
 def run(spec: RunSpec, n_trials: int, out_dir: str, executor: Executor, on_result: Callable[[TrialOutput, RunProgress], None] | None = None) -> ResultStore:
     """Runs the first `n_trials` trials not yet stored, appending as they finish; returns the
     consolidated store."""
-    spec = replace(spec, numerics=spec.numerics or fingerprint())
+    spec = resolved(spec)
     meta = RunMeta(spec.setup, spec.agent_label, spec.benchmark_version, spec.clock, _spec_text(spec), n_trials,
-                   __version__, spec.numerics, spec.cost, dict(spec.agent_params), spec.iterations)
+                   __version__, spec.numerics, spec.cost, dict(spec.agent.params), spec.iterations)
     store = ResultStore(out_dir, spec.setup, spec.agent_label, meta)
     old = store.read_meta()
     if old is not None and old.benchmark_version != spec.benchmark_version:
@@ -282,8 +300,8 @@ def run(spec: RunSpec, n_trials: int, out_dir: str, executor: Executor, on_resul
 
 
 def _spec_text(spec: RunSpec) -> str:
-    params = " ".join(f"--param {k}={v}" for k, v in sorted(spec.agent_params.items()))
-    return f"{spec.agent_spec} {params}".strip()
+    params = " ".join(f"--param {k}={v}" for k, v in spec.agent.params)
+    return f"{spec.agent.spec} {params}".strip()
 
 
 def benchmark_version(scenario_checksum: str, cost_version: str) -> str:
@@ -291,4 +309,4 @@ def benchmark_version(scenario_checksum: str, cost_version: str) -> str:
     return f"suite-{scenario_checksum[:12]}.cost-{cost_version}.dgbench-{__version__}"
 
 
-__all__ = ["Executor", "LocalPool", "RunSpec", "TrialOutput", "benchmark_version", "run", "run_in_worker", "run_trial"]
+__all__ = ["Executor", "LocalPool", "RunSpec", "TrialOutput", "benchmark_version", "resolved", "run", "run_in_worker", "run_trial"]

@@ -64,17 +64,15 @@ def fig5_points(setup: str, centre: tuple[float, float]) -> list[Point]:
 def run_points(points: list[Point], trials: int, out_dir: str | Path, workers: int,
                on_progress: Callable[[SweepProgress], None] | None = None) -> None:
     """Runs (or resumes) the first `trials` trials of every point into `out_dir`."""
-    from .pipeline.clock import COST_MODEL
     from .plugins import prepare_agent
-    from .runner import LocalPool, RunSpec, benchmark_version, run
+    from .runner import LocalPool, RunSpec, run
     from .scenario.suites import load_setup
 
     for i, pt in enumerate(points):
         agent = prepare_agent(pt.agent, dict(pt.params))
         suite = load_setup(pt.setup)
         n = min(trials, len(suite.trials))
-        spec = RunSpec(pt.setup, pt.agent, dict(agent.params), agent.label, "virtual", None,
-                       benchmark_version(suite.checksum, COST_MODEL.version), iterations="none")
+        spec = RunSpec(pt.setup, agent, iterations="none")
 
         def report(_out, prog, i=i, pt=pt, n=n) -> None:
             if on_progress:

@@ -8,10 +8,9 @@ import sys
 import pytest
 
 from dgbench.numerics import BLAS_CORE, PINNED, pinnable
-from dgbench.pipeline.clock import COST_MODEL
+from dgbench.plugins import prepare_agent
 from dgbench.results.store import run_path_for
-from dgbench.runner import LocalPool, RunSpec, benchmark_version, run
-from dgbench.scenario.suites import load_setup
+from dgbench.runner import LocalPool, RunSpec, run
 
 needs_pin = pytest.mark.skipif(not pinnable(), reason="the pin applies to x86-64 with AVX2 + FMA only")
 
@@ -48,9 +47,7 @@ def test_a_variable_set_otherwise_is_kept_and_named():
 
 
 def _spec():
-    suite = load_setup("blocks_3_6")
-    return RunSpec("blocks_3_6", "fixed", {"look_ahead": 2.0, "time_budget": 0.2}, "fixed", "virtual", None,
-                   benchmark_version(suite.checksum, COST_MODEL.version))
+    return RunSpec("blocks_3_6", prepare_agent("fixed", {"look_ahead": 2.0, "time_budget": 0.2}, check=False))
 
 
 def test_a_run_records_its_numerics_and_refuses_to_resume_trials_of_others(tmp_path):

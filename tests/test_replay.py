@@ -7,11 +7,10 @@ import pyarrow.parquet as pq
 import pytest
 from PIL import Image
 
-from dgbench.pipeline.clock import COST_MODEL
+from dgbench.plugins import prepare_agent
 from dgbench.replay import ReplayOptions, replay
 from dgbench.results.store import ResultsError
-from dgbench.runner import LocalPool, RunSpec, benchmark_version, run
-from dgbench.scenario.suites import load_setup
+from dgbench.runner import LocalPool, RunSpec, run
 
 SETUP = "blocks_3_6"
 
@@ -19,10 +18,9 @@ SETUP = "blocks_3_6"
 @pytest.fixture(scope="module")
 def stored(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs")
-    spec = RunSpec(SETUP, "fixed", {"look_ahead": 2.0, "time_budget": 0.2}, "fixed", "virtual", None,
-                   benchmark_version(load_setup(SETUP).checksum, COST_MODEL.version), iterations="none")
+    spec = RunSpec(SETUP, prepare_agent("fixed", {"look_ahead": 2.0, "time_budget": 0.2}, check=False), iterations="none")
     run(spec, 1, str(out), LocalPool(1))
-    return Path(out) / SETUP / "fixed.parquet"
+    return Path(out) / SETUP / f"{spec.agent_label}.parquet"
 
 
 def test_a_replay_renders_every_other_frame_of_the_stored_trial(stored, tmp_path):

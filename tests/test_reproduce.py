@@ -46,8 +46,7 @@ def _reference():
 def _compare(trial_ids: list[int]) -> None:
     meta = _reference()
     agent = prepare_agent("fixed", {"look_ahead": 2, "time_budget": 1})
-    spec = RunSpec(setup=meta.setup, agent_spec="fixed", agent_params=dict(agent.params), agent_label=agent.label,
-                   benchmark_version=meta.benchmark_version)
+    spec = RunSpec(meta.setup, agent, benchmark_version=meta.benchmark_version)
     want_trials = {r["trial_id"]: r for r in read_trials(REFERENCE).to_pylist()}
     want_iters: dict[int, list[dict]] = {}
     for r in read_iterations(REFERENCE).to_pylist():

@@ -11,10 +11,9 @@ from pathlib import Path
 import pyarrow as pa
 import pytest
 
-from dgbench.pipeline.clock import COST_MODEL
+from dgbench.plugins import AgentSpec, prepare_agent
 from dgbench.results.store import read_iterations, read_trials
-from dgbench.runner import LocalPool, RunSpec, WorkerStartError, benchmark_version, run
-from dgbench.scenario.suites import load_setup
+from dgbench.runner import LocalPool, RunSpec, WorkerStartError, run
 
 SETUP = "blocks_3_6"
 N = 2
@@ -22,13 +21,14 @@ REPO = Path(__file__).resolve().parent.parent
 FIXED = {"look_ahead": 2.0, "time_budget": 0.2}  # a small budget keeps failed plans short
 
 
-def spec(label="fixed", agent="fixed", params=None):
-    suite = load_setup(SETUP)
-    return RunSpec(SETUP, agent, FIXED if params is None else params, label, "virtual", None,
-                   benchmark_version(suite.checksum, COST_MODEL.version))
+LABEL = "fixed_look_ahead=2_time_budget=0.2"
 
 
-def rows(out_dir, label="fixed"):
+def spec(agent="fixed", params=None):
+    return RunSpec(SETUP, prepare_agent(agent, FIXED if params is None else params, check=False))
+
+
+def rows(out_dir, label=LABEL):
     path = Path(out_dir) / SETUP / f"{label}.parquet"
     return read_trials(path).to_pylist(), read_iterations(path).to_pylist()
 
@@ -63,7 +63,7 @@ def test_resume_after_kill_loses_and_duplicates_nothing(reference, tmp_path):
     assert parts.exists(), "the run should have stored something before it was killed"
     done = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    trials, iterations = rows(tmp_path, "fixed_look_ahead=2_time_budget=0.2")
+    trials, iterations = rows(tmp_path)
     ref_trials, ref_iterations = reference
     strip = lambda rs: [{k: v for k, v in r.items() if k != "agent"} for r in rs]  # noqa: E731
     assert strip(trials) == strip(ref_trials)
@@ -71,20 +71,20 @@ def test_resume_after_kill_loses_and_duplicates_nothing(reference, tmp_path):
 
 
 def test_a_worker_that_cannot_start_stops_the_run_with_its_reason(tmp_path):
-    bad = spec("bad", "fixed", {"look_ahead": 2.0})  # time_budget missing: the agent cannot be built
+    bad = RunSpec(SETUP, AgentSpec("fixed", "fixed", (("look_ahead", 2.0),), "test"))  # no time_budget: cannot be built
     with pytest.raises(WorkerStartError, match="time_budget"):
         run(bad, 2, str(tmp_path), LocalPool(1))
 
 
 def test_agent_from_a_file_runs_in_workers(tmp_path):
-    s = spec("heuristic", "examples/heuristic_agent.py:SlowDownNearObstacles", {"budget": 0.1, "cluttered_budget": 0.2})
     cwd = os.getcwd()
     os.chdir(REPO)  # the spec's path is relative to where the command runs
     try:
+        s = spec("examples/heuristic_agent.py:SlowDownNearObstacles", {"budget": 0.1, "cluttered_budget": 0.2})
         run(s, 1, str(tmp_path), LocalPool(1))
     finally:
         os.chdir(cwd)
-    trials, _ = rows(tmp_path, "heuristic")
+    trials, _ = rows(tmp_path, s.agent_label)
     assert len(trials) == 1 and trials[0]["outcome"] != "error", trials
 
 
@@ -100,9 +100,9 @@ def test_iteration_policies_keep_the_trial_rows_and_only_their_iterations(refere
         trials, iterations = rows(out)
         assert trials == ref_trials
         assert iterations == [r for r in ref_iterations if r["trial_id"] in kept]
-        assert read_run_meta(out / SETUP / "fixed.parquet").iterations == policy
+        assert read_run_meta(out / SETUP / f"{LABEL}.parquet").iterations == policy
     run(spec(), N + 1, str(tmp_path / "none"), LocalPool(1))  # resumed under another policy
-    assert read_run_meta(tmp_path / "none" / SETUP / "fixed.parquet").iterations == "mixed"
+    assert read_run_meta(tmp_path / "none" / SETUP / f"{LABEL}.parquet").iterations == "mixed"
     with pytest.raises(ValueError, match="iterations"):
         replace(spec(), iterations="some")
 
@@ -114,7 +114,7 @@ def test_a_trial_whose_iterations_are_not_stored_reruns_to_the_same_rows(referen
     from dgbench.results.store import ResultsError
 
     run(replace(spec(), iterations="none"), N, str(tmp_path), LocalPool(1))
-    path = tmp_path / SETUP / "fixed.parquet"
+    path = tmp_path / SETUP / f"{LABEL}.parquet"
     out = rerun(path, [1])[0]
     ref_trials, ref_iterations = reference
     assert out.row.to_dict() == ref_trials[1]

@@ -49,7 +49,7 @@ def pair_run_spec(setup: str, look_ahead: float, time_budget: float, version: st
     """The RunSpec `dgbench run --agent fixed --iterations none` builds for this pair (same label, same
     rows; a tuning run stores no iteration rows: `dgbench trace` reruns a trial it is asked about)."""
     agent = prepare_agent("fixed", {"look_ahead": float(look_ahead), "time_budget": float(time_budget)}, check=False)
-    return RunSpec(setup, "fixed", dict(agent.params), agent.label, clock, scenarios_dir, version, iterations="none")
+    return RunSpec(setup, agent, clock, scenarios_dir, iterations="none", benchmark_version=version)
 
 
 def suite_version(setup: str, scenarios_dir: str | None = None) -> str:
@@ -101,7 +101,7 @@ def pair_score(spec: RunSpec, trials: int, trials_file: str | os.PathLike) -> Pa
     k = outcomes.count("success")
     lo, hi = wilson_interval(k, n)
     gt = pc.filter(table.column("grasp_time"), table.column("success")).to_numpy(zero_copy_only=False).astype(float)
-    params = dict(spec.agent_params)
+    params = dict(spec.agent.params)
     return PairScore(
         look_ahead=float(params["look_ahead"]), time_budget=float(params["time_budget"]), agent=spec.agent_label,
         n_trials=n, n_success=k, success_rate=k / n, ci_low=lo, ci_high=hi,
