@@ -1,0 +1,5 @@
+"""`python -m dgbench.cli`: the same as `dgbench`."""
+
+from . import main
+
+main()

@@ -1,0 +1,149 @@
+"""Running agents: list-agents, run, calibrate."""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import Counter
+from pathlib import Path
+
+import click
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from ..pipeline.clock import DEFAULT_PROFILE, PROFILES
+from ..scenario.format import ScenarioError
+from ..scenario.setups import SETUPS
+from .app import _fail, console, err_console, main
+
+
+@main.command()
+@click.option("--setup", type=click.Choice(list(SETUPS)), default="blocks_3_6", show_default=True)
+@click.option("--reference", is_flag=True,
+              help="Time the reference implementations (the paper's kind) beside the paper and fast profiles.")
+def calibrate(setup, reference) -> None:
+    """Measures the virtual clock's operations on this machine, beside the frozen charges."""
+    if reference:
+        _calibrate_reference(setup)
+        return
+    from ..pipeline.calibration import calibrate as measure
+
+    table = Table(title="fast cost profile: dgbench's own implementations measured here vs the frozen constants")
+    for col in ("operation", "measured µs", "frozen µs", "ratio"):
+        table.add_column(col, justify="left" if col == "operation" else "right")
+    for m in measure(setup):
+        measured = "-" if m.measured != m.measured else f"{m.measured * 1e6:.1f}"
+        ratio = "-" if m.measured != m.measured else f"{m.measured / m.frozen:.2f}"
+        table.add_row(m.operation, measured, f"{m.frozen * 1e6:.1f}", ratio)
+    console.print(table)
+    console.print("[dim]agent decision: frozen at 1 ms for every agent (the order of a small LSTM policy's forward pass), "
+                  "whatever its own cost, so that agents are compared on their choices[/]")
+
+
+def _calibrate_reference(setup: str) -> None:
+    from ..pipeline.clock import PROFILES
+    from ..pipeline.reference import reference_calibration
+
+    paper, fast = PROFILES["paper"], PROFILES["fast"]
+    with console.status(f"timing the reference implementations on {setup}'s first 5 trials (about a minute)"):
+        rows = reference_calibration(setup)
+    table = Table(title=f"reference implementations (the paper's kind) on {setup}, median per call, this machine")
+    for col in ("operation", "median µs", "p10-p90 µs", "CPU µs", "paper µs", "fast µs", "n", "note"):
+        table.add_column(col, justify="left" if col in ("operation", "note") else "right")
+    for m in rows:
+        t = m.timing
+        consts = [f"{getattr(c, m.field) * 1e6:.0f}" if m.field else "" for c in (paper, fast)]
+        table.add_row(t.operation, f"{t.median * 1e6:.0f}", f"{t.p10 * 1e6:.0f}-{t.p90 * 1e6:.0f}",
+                      f"{t.cpu_median * 1e6:.0f}", *consts, str(t.n), m.note)
+    console.print(table)
+    console.print("[dim]median and p10-p90: wall time; CPU: the median of the thread's CPU time (on a loaded machine the "
+                  "wall time includes waiting for a core). The profiles' constants are frozen (part of the benchmark "
+                  "version); these timings show how far this machine and load are from the paper profile's calibration "
+                  "(dgbench/pipeline/reference.py)[/]")
+
+
+@main.command("list-agents")
+def list_agents_cmd() -> None:
+    """Every registered agent (built-ins and installed plugins), with where it comes from."""
+    from ..plugins import agent_parameters, list_agents
+
+    table = Table(title="dgbench agents (entry-point group dgbench.agents; or --agent path/to/file.py:Class)")
+    for col in ("agent", "parameters", "from"):
+        table.add_column(col)
+    for a in list_agents():
+        if a.cls is None:
+            table.add_row(a.name, "", f"[red]cannot load: {a.error}[/]")
+        else:
+            table.add_row(a.name, ", ".join(str(p) for p in agent_parameters(a.cls)) or "-", a.origin)
+    console.print(table)
+
+
+def _warn_numerics() -> None:
+    from ..numerics import check
+
+    for problem in check():
+        err_console.print(f"[yellow]numerics not pinned:[/] {problem}")
+
+
+@main.command()
+@click.option("--agent", "agent_spec", required=True, help="Agent name (see list-agents) or path/to/file.py:ClassName.")
+@click.option("--setup", required=True, type=click.Choice(list(SETUPS)))
+@click.option("--trials", type=click.IntRange(min=1), default=None, help="Run the first N trials (default: all).")
+@click.option("--workers", type=click.IntRange(min=1), default=None, help="Worker processes (default: all cores).")
+@click.option("--clock", type=click.Choice(["virtual", "wall"]), default="virtual", show_default=True)
+@click.option("--cost", type=click.Choice(sorted(PROFILES)), default=DEFAULT_PROFILE, show_default=True,
+              help="The virtual clock's cost profile (part of the benchmark version).")
+@click.option("--param", "params", multiple=True, metavar="K=V", help="Agent parameter, repeatable.")
+@click.option("--out", "out_dir", type=click.Path(path_type=Path), default=Path("results"), show_default=True)
+@click.option("--scenarios", "scenarios", type=click.Path(path_type=Path), default=None, help="Scenario folder (default: the frozen suites).")
+@click.option("--iterations", type=click.Choice(["full", "sample", "none"]), default="full", show_default=True,
+              help="Iteration rows written: every trial's, the first 50 trials' (sample), or none. Trial rows are the "
+                   "same; dgbench trace reruns a trial whose iterations are not stored.")
+def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenarios, iterations) -> None:
+    """Runs an agent on a setup's frozen trials; resumes where a previous run stopped."""
+
+    from ..agent import AgentError
+    from ..plugins import parse_param_args, prepare_agent
+    from ..runner import LocalPool, RunSpec
+    from ..runner import run as run_trials
+    from ..scenario.suites import load_setup
+
+    try:
+        spec = prepare_agent(agent_spec, parse_param_args(params))
+    except (AgentError, ValueError) as e:
+        _fail(str(e))
+    try:
+        suite = load_setup(setup, scenarios)
+    except ScenarioError as e:
+        _fail(str(e))
+    n = min(trials or len(suite.trials), len(suite.trials))
+    workers = workers or os.cpu_count() or 1
+    rs = RunSpec(setup, spec, clock, str(scenarios) if scenarios else None, cost=cost, iterations=iterations)
+    console.print(f"[bold]{spec.label}[/] on [bold]{setup}[/]: {n} trials, {workers} workers, {clock} clock, "
+                  f"{cost} cost profile, iterations {iterations} ({spec.origin})")
+    _warn_numerics()
+    t0 = time.perf_counter()
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
+                  TimeElapsedColumn(), TimeRemainingColumn(), console=console) as bar:
+        task = bar.add_task(setup, total=n, rate="")
+
+        def on_result(out, prog):
+            ran = prog.done - prog.resumed
+            bar.update(task, completed=prog.done, rate=f"success {prog.successes}/{ran} ({prog.successes / max(ran, 1):.1%}), errors {prog.errors}")
+
+        try:
+            store = run_trials(rs, n, str(out_dir), LocalPool(workers), on_result)
+        except KeyboardInterrupt:
+            _fail("interrupted: finished trials are saved; run the same command to carry on", 130)
+        except RuntimeError as e:  # WorkerStartError, or results of another benchmark version
+            _fail(str(e))
+    from ..results.store import read_trials
+
+    table = read_trials(store.trials_path)
+    ok = sum(table.column("success").to_pylist())
+    outcomes = Counter(table.column("outcome").to_pylist())
+    console.print(f"{table.num_rows} trials stored in {store.trials_path} ({time.perf_counter() - t0:.0f} s this run): "
+                  f"success {ok}/{table.num_rows} ({ok / max(table.num_rows, 1):.1%}); " + ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items())))
+    errors = [e for e in table.column("error").to_pylist() if e]
+    if errors:
+        err_console.print(f"[yellow]{len(errors)} trials ended in an error; the first:[/] {errors[0].splitlines()[0]}")

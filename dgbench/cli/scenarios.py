@@ -1,0 +1,106 @@
+"""The scenario commands: list-scenarios, make-scenarios, show."""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import click
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from ..scenario.format import ScenarioError
+from ..scenario.setups import SETUPS, SUITE_SEED
+from .app import _fail, console, main
+
+
+@main.command("list-scenarios")
+@click.option("--dir", "directory", type=click.Path(path_type=Path), default=None, help="Scenario folder (default: the frozen suites).")
+def list_scenarios(directory: Path | None) -> None:
+    """The frozen setups: trials, trajectory types, obstacle counts, objects, checksum."""
+    from ..scenario.suites import load_setup, scenarios_dir, setup_path
+
+    directory = directory or scenarios_dir()
+    table = Table(title=f"dgbench scenario suites ({directory})")
+    for col in ("setup", "trials", "trajectory types", "obstacles", "objects", "checksum"):
+        table.add_column(col, justify="right" if col in ("trials", "obstacles", "objects") else "left")
+    bad = 0
+    for name, spec in SETUPS.items():
+        if not setup_path(name, directory).exists():
+            table.add_row(name, "-", "[dim]not generated[/]", "", "", "")
+            continue
+        try:
+            s = load_setup(name, directory)
+        except ScenarioError as e:
+            bad += 1
+            table.add_row(name, "-", f"[red]{e}[/]", "", "", "")
+            continue
+        kinds = Counter(t.trajectory.kind for t in s.trials)
+        counts = [len(t.obstacles) for t in s.trials]
+        table.add_row(
+            name,
+            str(len(s.trials)),
+            ", ".join(f"{k} {kinds[k]}" for k in spec.kinds),
+            f"{min(counts)}" if min(counts) == max(counts) else f"{min(counts)}-{max(counts)}",
+            str(len({t.object for t in s.trials})),
+            s.checksum[:12],
+        )
+    console.print(table)
+    if bad:
+        sys.exit(1)
+
+
+@main.command("make-scenarios")
+@click.option("--setup", "setups", multiple=True, type=click.Choice(list(SETUPS)), help="Setup(s) to build (default: all).")
+@click.option("--seed", type=int, default=SUITE_SEED, show_default=True, help="Suite seed; another seed makes a new suite.")
+@click.option("--out", "out_dir", type=click.Path(path_type=Path), default=None, help="Output folder (default: the frozen suites).")
+@click.option("--trials", type=click.IntRange(min=1), default=None, help="Trials per setup (default: each setup's 2,000).")
+@click.option("--workers", type=click.IntRange(min=1), default=None, help="Worker processes (default: all cores).")
+@click.option("--check", is_flag=True, help="Regenerate in memory and compare byte for byte with the files; write nothing.")
+def make_scenarios(setups, seed, out_dir, trials, workers, check) -> None:
+    """Regenerates the frozen suites from their seeds, or writes a new suite elsewhere."""
+    from ..scenario.generate import build_suites
+    from ..scenario.suites import scenarios_dir
+
+    frozen = scenarios_dir()
+    out_dir = out_dir or frozen
+    if not check and (seed != SUITE_SEED or trials is not None) and out_dir.resolve() == frozen.resolve():
+        _fail(f"a suite with another seed or trial count would overwrite the frozen suites in {frozen}; pass --out DIR")
+    setups = list(setups) or list(SETUPS)
+    totals = {s: trials or SETUPS[s].n_trials for s in setups}
+    t0 = time.perf_counter()
+    with Progress(TextColumn("{task.description:>20}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(), console=console) as bar:
+        tasks = {s: bar.add_task(s, total=totals[s]) for s in setups}
+        outcomes = build_suites(setups, out_dir, seed, trials, workers, check, lambda s, n: bar.advance(tasks[s], n))
+    table = Table(title=f"{'checked' if check else 'built'} in {time.perf_counter() - t0:.0f} s")
+    for col in ("setup", "trials", "checksum", "status", "file"):
+        table.add_column(col)
+    colour = {"written": "green", "identical": "green", "differs": "red", "missing": "yellow"}
+    for o in sorted(outcomes, key=lambda o: setups.index(o.setup)):
+        table.add_row(o.setup, str(o.trials), o.checksum[:12], f"[{colour[o.status]}]{o.status}[/]", str(o.path))
+    console.print(table)
+    if any(o.status in ("differs", "missing") for o in outcomes):
+        sys.exit(1)
+
+
+@main.command()
+@click.option("--setup", required=True, type=click.Choice(list(SETUPS)))
+@click.option("--trial", "trial_id", required=True, type=click.IntRange(min=0))
+@click.option("--out", "out_png", type=click.Path(path_type=Path), default=Path("scene.png"), show_default=True)
+@click.option("--dir", "directory", type=click.Path(path_type=Path), default=None, help="Scenario folder (default: the frozen suites).")
+@click.option("--size", type=(int, int), default=(960, 720), show_default=True, help="Image width and height in pixels.")
+def show(setup, trial_id, out_png, directory, size) -> None:
+    """Renders one trial headless to a PNG: robot at its start, obstacles, target, conveyor path."""
+    from ..scenario.suites import load_setup
+    from ..sim.render import render_trial
+
+    try:
+        s = load_setup(setup, directory)
+    except ScenarioError as e:
+        _fail(str(e))
+    if trial_id >= len(s.trials):
+        _fail(f"{setup} has {len(s.trials)} trials; --trial must be below that")
+    render_trial(s.trials[trial_id], out_png, width=size[0], height=size[1], title=f"{setup} trial {trial_id}")
+    console.print(f"wrote [bold]{out_png}[/]")

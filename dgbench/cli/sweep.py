@@ -1,0 +1,124 @@
+"""The paper's sweeps: sweep obstacles, sweep fig5."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import click
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from ..scenario.format import ScenarioError
+from ..scenario.setups import SETUPS
+from .app import _fail, console, main
+
+
+@main.group()
+def sweep() -> None:
+    """The paper's sweeps: success against the number of obstacles, and around the tuned pair (Fig. 5)."""
+
+
+def _run_sweep(points, trials, workers, out_dir) -> None:
+
+    from ..sweeps import run_points
+
+    workers = workers or os.cpu_count() or 1
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+                  TimeElapsedColumn(), TimeRemainingColumn(), console=console) as bar:
+        task = bar.add_task("point", total=trials, info="")
+
+        def on_progress(p):
+            params = " ".join(f"{k}={v:g}" for k, v in p.point.params)
+            bar.update(task, completed=p.done, total=p.trials, description=f"{p.point.agent} {params} on {p.point.setup}",
+                       info=f"point {p.index + 1}/{p.n_points}")
+
+        try:
+            run_points(points, trials, out_dir, workers, on_progress)
+        except KeyboardInterrupt:
+            _fail("interrupted: finished trials are saved; run the same command to carry on", 130)
+        except (RuntimeError, ScenarioError) as e:
+            _fail(str(e))
+
+
+_sweep_trials = click.option("--trials", type=click.IntRange(min=1), default=500, show_default=True,
+                             help="Trials per point (the first N of each setup).")
+_sweep_workers = click.option("--workers", type=click.IntRange(min=1), default=None, help="Worker processes (default: all cores).")
+_sweep_plot_only = click.option("--plot-only", is_flag=True, help="Draw from the stored runs; run nothing.")
+
+
+@sweep.command("obstacles")
+@click.option("--agent", "agents", multiple=True, default=("grid_search", "random"), show_default=True,
+              help="Agent (repeatable), with its default parameters.")
+@_sweep_trials
+@_sweep_workers
+@click.option("--out", "out_dir", type=click.Path(path_type=Path), default=Path("results/sweeps/obstacles"), show_default=True)
+@click.option("--figure", type=click.Path(path_type=Path), default=Path("docs/obstacles.png"), show_default=True)
+@_sweep_plot_only
+def sweep_obstacles(agents, trials, workers, out_dir, figure, plot_only) -> None:
+    """Each agent on blocks_0 ... blocks_9 (resumable), then success against the number of obstacles."""
+    from ..results.store import ResultsError
+    from ..results.sweep_plot import draw_obstacles
+    from ..sweeps import obstacle_points, summary
+
+    if not plot_only:
+        _run_sweep(obstacle_points(list(agents)), trials, workers, out_dir)
+    try:
+        table = summary(out_dir)
+        path = draw_obstacles(table, figure)
+    except (ResultsError, ValueError) as e:
+        _fail(str(e))
+    t = Table(title=f"success rate by number of obstacles ({out_dir})")
+    for col in ("setup", "agent", "n", "success [95% CI]", "grasp time (s)"):
+        t.add_column(col)
+    for r in table.to_pylist():
+        gt = "-" if r["grasp_time_mean"] is None else f"{r['grasp_time_mean']:.2f}"
+        t.add_row(r["setup"], r["agent"], str(r["n_trials"]), f"{r['success_rate']:.3f} [{r['ci_low']:.3f}, {r['ci_high']:.3f}]", gt)
+    console.print(t)
+    console.print(f"wrote {path}")
+
+
+@sweep.command("fig5")
+@click.option("--setup", type=click.Choice(list(SETUPS)), default="blocks_3_6", show_default=True)
+@click.option("--at", "centre", type=(float, float), default=None, metavar="T_L T_T",
+              help="The pair swept around (default: the grid search's tuned pair).")
+@_sweep_trials
+@_sweep_workers
+@click.option("--out", "out_dir", type=click.Path(path_type=Path), default=None,
+              help="Results folder of the runs (default: results/sweeps/fig5; they go to its <setup>/).")
+@click.option("--figure", type=click.Path(path_type=Path), default=None, help="PNG (default: docs/fig5_<setup>.png).")
+@click.option("--with", "others_dir", type=click.Path(path_type=Path), default=None,
+              help="A results folder whose other agents on the setup (e.g. the meta-controllers) are drawn as lines.")
+@_sweep_plot_only
+def sweep_fig5(setup, centre, trials, workers, out_dir, figure, others_dir, plot_only) -> None:
+    """One meta-parameter at the tuned pair, the other varied (fixed runs, resumable), success and grasping time."""
+    from ..agent.tuned import TunedFileError
+    from ..results.score import score as score_runs
+    from ..results.store import ResultsError
+    from ..results.sweep_plot import draw_fig5
+    from ..sweeps import fig5_points, summary, tuned_centre
+
+    try:
+        centre = tuple(centre) if centre else tuned_centre()
+    except TunedFileError as e:
+        _fail(f"{e}; or give the pair with --at T_L T_T")
+    out_dir = out_dir or Path("results/sweeps/fig5")
+    if not plot_only:
+        console.print(f"[bold]fixed pairs around T_L = {centre[0]:g} s, T_T = {centre[1]:g} s[/] on [bold]{setup}[/], "
+                      f"{trials} trials each, runs in {out_dir / setup}")
+        _run_sweep(fig5_points(setup, centre), trials, workers, out_dir)
+    try:
+        table = summary(out_dir)
+        others = score_runs(others_dir, write=False) if others_dir else None
+        if others is not None:
+            others = others.filter(_not_fixed(others))
+        path = draw_fig5(table, setup, centre, figure or Path(f"docs/fig5_{setup}.png"), others)
+    except (ResultsError, ValueError) as e:
+        _fail(str(e))
+    console.print(f"wrote {path}")
+
+
+def _not_fixed(table):
+    import pyarrow as pa
+
+    return pa.array([not a.startswith("fixed_") for a in table.column("agent").to_pylist()])
