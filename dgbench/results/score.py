@@ -34,6 +34,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 from scipy import stats
 
+from ..scenario.setups import MAIN_SETUPS
 from .store import (
     OUTCOMES,
     ResultsError,
@@ -46,7 +47,7 @@ from .store import (
 )
 
 Z95 = float(stats.norm.ppf(0.975))
-PAPER_SETUPS = ("blocks_3_6", "blocks_7_9", "household", "cluttered_household")
+PAPER_SETUPS = MAIN_SETUPS  # the paper's four, in its table's order
 PAPER_AGENTS = ("random", "grid_search", "bo", "online_ik", "online_reachability", "mc_t", "mc_l", "mc_tl")
 SETUP_TITLES = MappingProxyType({
     "blocks_3_6": "3-6 Random Blocks",
