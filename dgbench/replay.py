@@ -127,7 +127,7 @@ def _replay_child(w, trial_id: int, out: str, options: ReplayOptions):
     recorder = _Recorder(title, options)
     result = _episode_in_child(w, trial_id, recorder)
     row = result.row
-    ending = row.outcome.replace("_", " ") + f" at {row.grasp_time if row.success else row.episode_time:.2f} s"
+    ending = row.outcome.replace("_", " ") + f"  at  {row.grasp_time if row.success else row.episode_time:.2f} s"
     if recorder.frames:  # the world is closed by now: the outcome goes onto the last picture
         recorder.frames.append(_stamp(recorder.frames[-1], ending))
     _write_gif(recorder.frames, Path(out), options)
