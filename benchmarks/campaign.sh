@@ -1,0 +1,83 @@
+#!/usr/bin/env bash
+# The baselines' protocol at 0.3.0 (the issue "The baselines at 0.3.0"), as resumable steps.
+#
+# Each step is a dgbench command that carries on where a killed run stopped. Run a step from a
+# git worktree of a fixed commit, so that edits on main never change the code under it; its
+# outputs go to main's results/ (and tuned files to main's dgbench/data/tuned/), and
+# `commit` (run now and then, or by `watch`) commits the small ones there:
+#
+#   git -C "$MAIN" worktree add /work/wt/run HEAD && cd /work/wt/run
+#   MAIN=/work/main benchmarks/campaign.sh refine bo       # steps in order
+#   MAIN=/work/main benchmarks/campaign.sh watch &         # commit finished outputs every 10 min
+#
+# Steps (each needs the ones before it where noted; a worktree made before a tuned file was
+# committed does not see it: make a new worktree after `grid`, `refine` and `bo`):
+#   grid        8 x 8 fixed pairs x 200 trials on blocks_3_6          (12,800 episodes)
+#   refine      5 x 5 at half the step around the best pair            (16 new pairs x 200)
+#   bo          SMAC3, 100 evaluations x 200 trials                    (20,000 episodes)
+#   table       random, grid_search, bo, online_ik, online_reachability x 4 setups x 2,000 trials
+#               (needs grid/refine and bo; iteration rows of the first 50 trials only)
+#   obstacles   grid_search and random on blocks_0 ... blocks_9, 500 trials each (needs refine)
+#   fig5        around the tuned pair on blocks_3_6 and cluttered_household, 300 trials a point
+#   score       LEADERBOARD.md and its figure
+set -euo pipefail
+MAIN=${MAIN:?set MAIN to the main checkout (outputs go there)}
+W=${WORKERS:-2}
+HERE=$(pwd)
+export PYTHONPATH="$HERE"  # this worktree's code, not the editable install's
+dg() { python -m dgbench.cli "$@"; }
+
+step_grid() {
+  dg tune grid --setup blocks_3_6 --values 8 --trials 200 --workers "$W" --out "$MAIN/results/tuning/grid/blocks_3_6" \
+    --tuned "$MAIN/dgbench/data/tuned/grid_search.json"
+}
+step_refine() {
+  dg tune grid --setup blocks_3_6 --values 8 --trials 200 --refine --workers "$W" \
+    --out "$MAIN/results/tuning/grid/blocks_3_6" --tuned "$MAIN/dgbench/data/tuned/grid_search.json"
+}
+step_bo() {
+  dg tune bo --setup blocks_3_6 --iterations 100 --trials 200 --seed 0 --workers "$W" \
+    --out "$MAIN/results/tuning/bo/blocks_3_6" --tuned "$MAIN/dgbench/data/tuned/bo.json"
+}
+step_table() {
+  for a in grid_search random bo online_reachability online_ik; do
+    for s in blocks_3_6 blocks_7_9 household cluttered_household; do
+      dg run --agent "$a" --setup "$s" --trials 2000 --iterations sample --workers "$W" --out "$MAIN/results"
+    done
+  done
+}
+step_obstacles() {
+  dg sweep obstacles --agent grid_search --agent random --trials 500 --workers "$W" \
+    --out "$MAIN/results/sweeps/obstacles" --figure "$MAIN/docs/obstacles.png"
+}
+step_fig5() {
+  for s in blocks_3_6 cluttered_household; do
+    dg sweep fig5 --setup "$s" --trials 300 --workers "$W" --out "$MAIN/results/sweeps/fig5" \
+      --figure "$MAIN/docs/fig5_$s.png" --with "$MAIN/results"
+  done
+}
+step_score() {
+  (cd "$MAIN" && dg score --results results --leaderboard LEADERBOARD.md --against grid_search)
+}
+
+commit() {
+  # Only the small outputs: trial tables, run records, summaries, figures, tuned files.
+  cd "$MAIN"
+  local paths=(results docs dgbench/data/tuned LEADERBOARD.md leaderboard.png)
+  git add -- "${paths[@]}" 2>/dev/null || true
+  for _ in 1 2 3; do
+    if git diff --cached --quiet -- "${paths[@]}"; then return 0; fi
+    git commit -q -m "Baselines at 0.3.0: outputs so far ($(date -u +%H:%M) UTC; benchmarks/campaign.sh)" -- "${paths[@]}" && return 0
+    sleep 5  # another commit held the index
+  done
+}
+watch() { while true; do sleep 600; (commit) || true; done; }
+
+for step in "$@"; do
+  case "$step" in
+    commit) (commit) ;;
+    watch) watch ;;
+    grid|refine|bo|table|obstacles|fig5|score) echo "== $step ($(date -u +%H:%M) UTC)"; "step_$step" ;;
+    *) echo "unknown step $step" >&2; exit 2 ;;
+  esac
+done
