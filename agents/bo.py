@@ -8,7 +8,7 @@ another dgbench version (``--param allow_stale=true`` to run it anyway). The pap
 
 from __future__ import annotations
 
-from agents.grid_search import GridSearchAgent
+from dgbench_agents.grid_search import GridSearchAgent
 
 
 class BOAgent(GridSearchAgent):

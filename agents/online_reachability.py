@@ -27,8 +27,8 @@ from __future__ import annotations
 
 import math
 
-from agents.online_ik import grid_time_budget, ik_candidates, segment_centres
 from dgbench.agent import TIME_BUDGET_RANGE, Agent, MetaParams, Observation, PlanOutcome, Tools
+from dgbench_agents.online_ik import grid_time_budget, ik_candidates, segment_centres
 
 
 def reachability(outcomes: list[PlanOutcome], budget: float) -> float:

@@ -24,7 +24,10 @@ set -euo pipefail
 MAIN=${MAIN:?set MAIN to the main checkout (outputs go there)}
 W=${WORKERS:-2}
 HERE=$(pwd)
-export PYTHONPATH="$HERE"  # this worktree's code, not the editable install's
+# This worktree's code, not the editable install's: dgbench, and the built-in agents under
+# their installed name (agents/ installs as dgbench_agents).
+mkdir -p "$HERE/.campaign" && ln -sfn "$HERE/agents" "$HERE/.campaign/dgbench_agents"
+export PYTHONPATH="$HERE/.campaign:$HERE"
 dg() { python -m dgbench.cli "$@"; }
 
 step_grid() {

@@ -38,15 +38,15 @@ from dgbench.plugins import GROUP, list_agents, make_agent, parse_param_args, pr
 ROOT = Path(__file__).resolve().parents[1]
 SLICES = dict(OBS_LAYOUT)
 BUILTINS = {
-    "random": "agents.random_agent:RandomAgent",
-    "fixed": "agents.fixed:FixedAgent",
-    "grid_search": "agents.grid_search:GridSearchAgent",
-    "bo": "agents.bo:BOAgent",
-    "online_ik": "agents.online_ik:OnlineIKAgent",
-    "online_reachability": "agents.online_reachability:OnlineReachabilityAgent",
-    "mc_t": "agents.mc:MCTAgent",
-    "mc_l": "agents.mc:MCLAgent",
-    "mc_tl": "agents.mc:MCTLAgent",
+    "random": "dgbench_agents.random_agent:RandomAgent",
+    "fixed": "dgbench_agents.fixed:FixedAgent",
+    "grid_search": "dgbench_agents.grid_search:GridSearchAgent",
+    "bo": "dgbench_agents.bo:BOAgent",
+    "online_ik": "dgbench_agents.online_ik:OnlineIKAgent",
+    "online_reachability": "dgbench_agents.online_reachability:OnlineReachabilityAgent",
+    "mc_t": "dgbench_agents.mc:MCTAgent",
+    "mc_l": "dgbench_agents.mc:MCLAgent",
+    "mc_tl": "dgbench_agents.mc:MCTLAgent",
 }
 
 
@@ -141,7 +141,7 @@ def test_null_tools_refuse_clearly():
 
 def test_api_imports_nothing_of_the_simulator():
     code = (
-        "import sys, dgbench.agent, agents.random_agent, agents.fixed\n"
+        "import sys, dgbench.agent, dgbench_agents.random_agent, dgbench_agents.fixed\n"
         "bad = [m for m in sys.modules if m.split('.')[0] == 'pybullet' or m.startswith(('dgbench.sim', 'dgbench.pipeline', 'dgbench.collision'))]\n"
         "assert not bad, bad\n"
     )
@@ -271,8 +271,8 @@ def test_load_from_installed_plugin(my_agent_dist):
 
 
 def test_broken_and_ambiguous_entry_points_are_listed_not_fatal(tmp_path, monkeypatch):
-    install_dist(tmp_path / "a", monkeypatch, "dist-a", {"broken": "no_such_module_xyz:Nope", "twice": "agents.fixed:FixedAgent"})
-    install_dist(tmp_path / "b", monkeypatch, "dist-b", {"twice": "agents.random_agent:RandomAgent"})
+    install_dist(tmp_path / "a", monkeypatch, "dist-a", {"broken": "no_such_module_xyz:Nope", "twice": "dgbench_agents.fixed:FixedAgent"})
+    install_dist(tmp_path / "b", monkeypatch, "dist-b", {"twice": "dgbench_agents.random_agent:RandomAgent"})
     listed = {s.name: s for s in list_agents()}
     assert listed["broken"].cls is None and "ModuleNotFoundError" in listed["broken"].error
     assert "dist-a" in listed["broken"].origin
@@ -351,7 +351,7 @@ def test_fixed_validates_and_repeats(builtins):
     assert isinstance(agent, Agent)
     obs = Observation.from_history([make_state(0, np.random.default_rng(7))])
     assert agent.act(obs) == agent.act(obs) == MetaParams(2.0, 1.0)
-    from agents.fixed import FixedAgent
+    from dgbench_agents.fixed import FixedAgent
 
     for bad in ({"look_ahead": -0.1, "time_budget": 1}, {"look_ahead": 2, "time_budget": 4.5}, {"look_ahead": math.nan, "time_budget": 1}):
         with pytest.raises(ValueError, match="outside"):

@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.online_ik import OnlineIKAgent, segment_centres
-from agents.online_reachability import OnlineReachabilityAgent, reachability
 from dgbench import __version__
 from dgbench.agent import AgentError, GraspIK, IterationState, MetaParams, Observation, PlanOutcome, Tools
 from dgbench.agent import tuned as tf
 from dgbench.plugins import make_agent
+from dgbench_agents.online_ik import OnlineIKAgent, segment_centres
+from dgbench_agents.online_reachability import OnlineReachabilityAgent, reachability
 
 ROOT = Path(__file__).resolve().parent.parent
 CENTRES = (4 / 3, 4.0, 20 / 3)
@@ -145,7 +145,7 @@ def test_time_budget_comes_from_the_grid_search_file(tmp_path):
 
 def test_baseline_agents_import_nothing_of_the_simulator():
     code = (
-        "import sys, agents.grid_search, agents.bo, agents.online_ik, agents.online_reachability\n"
+        "import sys, dgbench_agents.grid_search, dgbench_agents.bo, dgbench_agents.online_ik, dgbench_agents.online_reachability\n"
         "bad = [m for m in sys.modules if m.split('.')[0] in ('pybullet', 'smac') or m.startswith(('dgbench.sim', 'dgbench.pipeline', 'dgbench.collision', 'dgbench.tuning'))]\n"
         "assert not bad, bad\n"
     )

@@ -4,7 +4,6 @@ import math
 
 import pytest
 
-from agents.fixed import FixedAgent
 from dgbench.agent import Agent, MetaParams
 from dgbench.pipeline.clock import COST_MODEL, CostModel
 from dgbench.pipeline.episode import EpisodeConfig, run_episode
@@ -14,6 +13,7 @@ from dgbench.scenario.obstacle import Obstacle
 from dgbench.scenario.setups import HOME
 from dgbench.scenario.trajectory import TrajectoryParams
 from dgbench.sim.world import PHYSICS_DT
+from dgbench_agents.fixed import FixedAgent
 
 GRASPS = load_grasps()
 

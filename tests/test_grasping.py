@@ -201,11 +201,11 @@ def test_an_unknown_model_is_refused():
 def _episode_rows(with_execute_grasp: bool):
     """One short trial's rows in a fresh process (OMPL seeded first, as the runner does), with
     the episode's own grasp or with `execute_grasp(model="full")` in its place."""
-    from agents.fixed import FixedAgent
     from dgbench.pipeline import episode as em
     from dgbench.pipeline.execution import PathFollower
     from dgbench.pipeline.motion_planner import seed_ompl
     from dgbench.seeding import derive_seed
+    from dgbench_agents.fixed import FixedAgent
 
     trial = _trial(SOUP)
     seed_ompl(derive_seed(trial.seed, "planner"))

@@ -174,7 +174,7 @@ def test_resume_refuses_another_variant(tiny_run):
 def test_agent_from_the_tiny_run(tiny_run):
     from stable_baselines3 import PPO
 
-    from agents.mc import MCLAgent, MCTLAgent
+    from dgbench_agents.mc import MCLAgent, MCTLAgent
 
     out, _, _ = tiny_run
     agent = MCTLAgent(checkpoint=str(out / "checkpoint.zip"))
@@ -189,8 +189,8 @@ def test_agent_from_the_tiny_run(tiny_run):
 
 
 def test_exported_checkpoint_is_slim_and_acts_the_same(tiny_run, tmp_path):
-    from agents.mc import MCTLAgent
     from dgbench.learning.mc_train import export_actor, snapshot_due
+    from dgbench_agents.mc import MCTLAgent
 
     out, _, _ = tiny_run
     slim = export_actor(out / "checkpoint.zip", tmp_path / "tl.zip", {"exported_from": "here"})
@@ -202,7 +202,7 @@ def test_exported_checkpoint_is_slim_and_acts_the_same(tiny_run, tmp_path):
 
 
 def test_agent_without_checkpoint_says_how_to_make_one():
-    from agents.mc import MCTLAgent
+    from dgbench_agents.mc import MCTLAgent
 
     with pytest.raises(ValueError, match=r"no checkpoint at .*tl\.zip.*dgbench train mc --variant tl"):
         MCTLAgent()

@@ -55,7 +55,7 @@ def iters(tid, n=3, agent=AGENT, setup=SETUP):
 
 def meta(n=5, agent=AGENT, version="v1"):
     return RunMeta(setup=SETUP, agent=agent, benchmark_version=version, clock="virtual",
-                   agent_spec=f"agents.{agent}", n_trials=n)
+                   agent_spec=f"dgbench_agents.{agent}", n_trials=n)
 
 
 def test_round_trip_through_the_store(tmp_path):

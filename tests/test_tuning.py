@@ -8,8 +8,6 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from agents.bo import BOAgent
-from agents.grid_search import GridSearchAgent
 from dgbench import __version__
 from dgbench.agent import AgentError, MetaParams
 from dgbench.agent import tuned as tf
@@ -29,6 +27,8 @@ from dgbench.tuning.grid import (
 )
 from dgbench.tuning.grid import protocol as grid_protocol
 from dgbench.tuning.grid import to_tuned as grid_tuned
+from dgbench_agents.bo import BOAgent
+from dgbench_agents.grid_search import GridSearchAgent
 
 SETUP = "blocks_3_6"
 QUICK_TRIAL = 1  # of the frozen blocks_3_6 suite: ends within a few simulated seconds for the pairs below
