@@ -303,6 +303,7 @@ class AgentSpec:
     name: str
     params: tuple[tuple[str, object], ...]  # converted keyword arguments, sorted by key
     origin: str
+    identity: str = ""  # the class and a digest of its module's source: a run resumes only the same agent
 
     @property
     def label(self) -> str:
@@ -313,12 +314,24 @@ class AgentSpec:
         return make_agent(self.spec, dict(self.params))
 
 
+def identity(cls: type) -> str:
+    """``module.Class sha256:<12 hex>`` of the class's module source: two agents of one name
+    from different code (a plugin named like a built-in, an edited agent) are not the same."""
+    import hashlib
+
+    try:
+        source = Path(inspect.getfile(cls)).read_bytes()
+    except (OSError, TypeError):  # defined where no file holds it (an interactive session)
+        source = b""
+    return f"{cls.__module__}.{cls.__qualname__} sha256:{hashlib.sha256(source).hexdigest()[:12]}"
+
+
 def prepare_agent(spec: str, params: Mapping[str, object] | None = None, check: bool = True) -> AgentSpec:
     """Resolves and converts once, up front; with ``check`` also builds (and closes) one instance,
     so that bad parameters fail before a run starts rather than in every worker."""
     source = resolve(spec)
     kwargs = convert_params(source, params or {})
-    chosen = AgentSpec(spec, source.name, tuple(sorted(kwargs.items())), source.origin)
+    chosen = AgentSpec(spec, source.name, tuple(sorted(kwargs.items())), source.origin, identity(source.cls))
     if check:
         agent = chosen.build()
         close = getattr(agent, "close", None)

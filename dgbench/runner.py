@@ -217,7 +217,8 @@ class LocalPool:
             return
         spec = resolved(spec)
         ctx = mp.get_context("spawn")
-        with ctx.Pool(self.workers, initializer=_init, initargs=(spec,)) as pool:
+        # never more workers than trials to run: each costs a whole simulator in memory
+        with ctx.Pool(min(self.workers, len(trial_ids)), initializer=_init, initargs=(spec,)) as pool:
             yield from pool.imap_unordered(run_trial, trial_ids, chunksize=1)
 
 
@@ -250,7 +251,7 @@ def run(spec: RunSpec, n_trials: int, out_dir: str, executor: Executor, on_resul
     consolidated store."""
     spec = resolved(spec)
     meta = RunMeta(spec.setup, spec.agent_label, spec.benchmark_version, spec.clock, _spec_text(spec), n_trials,
-                   __version__, spec.numerics, spec.cost, dict(spec.agent.params), spec.iterations)
+                   __version__, spec.numerics, spec.cost, dict(spec.agent.params), spec.iterations, spec.agent.identity)
     store = ResultStore(out_dir, spec.setup, spec.agent_label, meta)
     old = store.read_meta()
     if old is not None and old.benchmark_version != spec.benchmark_version:
@@ -265,9 +266,14 @@ def run(spec: RunSpec, n_trials: int, out_dir: str, executor: Executor, on_resul
             f"this process has {spec.numerics}: their rows may differ in the last bits, so they are not mixed; "
             "move them away or pass another --out"
         )
+    if old is not None and done and old.agent_identity and spec.agent.identity and old.agent_identity != spec.agent.identity:
+        raise RuntimeError(
+            f"{store.run_path} holds trials of another agent named {spec.agent_label} ({old.agent_identity}); this one is "
+            f"{spec.agent.identity}: move them away or pass another --out (a run resumes only the same agent's code)")
     if old is not None and done:
         policy = old.iterations if old.iterations == spec.iterations else "mixed"
-        meta = replace(old if old.n_trials >= n_trials else meta, iterations=policy)
+        meta = replace(old if old.n_trials >= n_trials else meta, iterations=policy,
+                       agent_identity=old.agent_identity or spec.agent.identity)
     store.write_meta(meta)
     todo = [k for k in range(n_trials) if k not in done]
     resumed = len([k for k in done if k < n_trials])

@@ -126,3 +126,16 @@ def test_a_trial_whose_iterations_are_not_stored_reruns_to_the_same_rows(referen
                                     pa.array(times, pa.float64())), path)
     with pytest.raises(ResultsError, match="episode_time"):
         rerun(path, [1])
+
+
+def test_a_run_resumes_only_the_same_agent_code(reference, tmp_path):
+    from dgbench.results.store import read_run_meta
+
+    run(spec(), 1, str(tmp_path), LocalPool(1))
+    stored = read_run_meta(tmp_path / SETUP / f"{LABEL}.parquet")
+    assert stored.agent_identity == spec().agent.identity and "sha256:" in stored.agent_identity
+    impostor = replace(spec(), agent=replace(spec().agent, identity="my_plugin.FixedAgent sha256:000000000000"))
+    with pytest.raises(RuntimeError, match="another agent named"):
+        run(impostor, N, str(tmp_path), LocalPool(1))
+    run(spec(), N, str(tmp_path), LocalPool(64))  # 64 workers asked for one trial left: the pool is capped to 1
+    assert rows(tmp_path) == reference

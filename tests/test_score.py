@@ -278,3 +278,20 @@ def test_a_run_with_no_trial_yet_is_drawn_without_a_bar(tmp_path):
     out = CliRunner().invoke(main, ["score", "--results", str(results), "--leaderboard", str(board)])
     assert out.exit_code == 0, out.output
     assert (tmp_path / "leaderboard.png").read_bytes()[:4] == b"\x89PNG" and "fixed" in board.read_text()
+
+
+def test_the_leaderboard_goes_beside_the_results_it_scores(tmp_path, monkeypatch):
+    from click.testing import CliRunner
+
+    from dgbench.cli import main
+
+    monkeypatch.chdir(tmp_path)  # the repository's own LEADERBOARD.md would be ./LEADERBOARD.md
+    other = tmp_path / "mine"
+    write_run(other, "random", ["success", "collision"])
+    out = CliRunner().invoke(main, ["score", "--results", str(other), "--no-plot"])
+    assert out.exit_code == 0, out.output
+    assert (other / "LEADERBOARD.md").exists() and not (tmp_path / "LEADERBOARD.md").exists()
+    results = tmp_path / "results"
+    write_run(results, "random", ["success"])
+    out = CliRunner().invoke(main, ["score", "--results", str(results), "--no-plot"])
+    assert out.exit_code == 0 and (tmp_path / "LEADERBOARD.md").exists()  # results/ scores into the folder above

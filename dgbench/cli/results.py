@@ -14,12 +14,17 @@ from .app import _fail, console, err_console, main
 @click.option("--results", "results_dir", type=click.Path(path_type=Path), default=Path("results"), show_default=True)
 @click.option("--against", default=None, help="Paired comparison of every other agent with this one (McNemar).")
 @click.option("--exclude-mismatched", is_flag=True, help="Drop runs of a minority benchmark version instead of refusing.")
-@click.option("--leaderboard", type=click.Path(path_type=Path), default=Path("LEADERBOARD.md"), show_default=True)
+@click.option("--leaderboard", type=click.Path(path_type=Path), default=None,
+              help="Where LEADERBOARD.md goes (default: beside the results it scores: ./LEADERBOARD.md for results/, "
+                   "else inside the --results folder).")
 @click.option("--plot/--no-plot", default=True, show_default=True,
               help="Also draw leaderboard.png beside the leaderboard (linked from it).")
 def score(results_dir, against, exclude_mismatched, leaderboard, plot) -> None:
     """Success rates (95% Wilson interval) and grasping times per setup and agent; LEADERBOARD.md."""
     from ..results.score import load_paper_table, paired, render_paired, render_scores, write_leaderboard
+
+    if leaderboard is None:  # never the repository's own leaderboard for another folder's results
+        leaderboard = results_dir.parent / "LEADERBOARD.md" if results_dir.name == "results" else results_dir / "LEADERBOARD.md"
     from ..results.score import score as score_runs
     from ..results.store import ResultsError
 

@@ -117,6 +117,8 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
     except ScenarioError as e:
         _fail(str(e))
     n = min(trials or len(suite.trials), len(suite.trials))
+    if trials and trials > n:
+        err_console.print(f"[yellow]note:[/] {setup} has {n:,} trials: running all {n:,}, not {trials:,}")
     workers = workers or os.cpu_count() or 1
     rs = RunSpec(setup, spec, clock, str(scenarios) if scenarios else None, cost=cost, iterations=iterations)
     console.print(f"[bold]{spec.label}[/] on [bold]{setup}[/]: {n} trials, {workers} workers, {clock} clock, "

@@ -184,6 +184,7 @@ class RunMeta:
     cost: str = ""  # the cost profile's name ("" in runs made before it was recorded: see benchmark_version)
     agent_params: dict = _field(default_factory=dict)  # the agent's converted parameters, for a rerun
     iterations: str = "full"  # ITERATION_POLICIES, or "mixed" when resumed under another policy
+    agent_identity: str = ""  # plugins.identity of the agent's class ("" in runs made before it was recorded)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=1, sort_keys=True) + "\n"
