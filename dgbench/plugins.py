@@ -289,6 +289,8 @@ def make_agent(spec: str, params: Mapping[str, object] | None = None) -> Agent:
     except (TypeError, ValueError) as e:
         given = f"parameters {kwargs}: " if kwargs else ""
         raise AgentError(source.name, f"{given}{e}") from e
+    except Exception as e:  # noqa: BLE001  (an agent's own bug in __init__: named, not a traceback)
+        raise AgentError(source.name, f"__init__ raised {type(e).__name__}: {e}") from e
 
 
 @dataclass(frozen=True)

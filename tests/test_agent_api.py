@@ -380,3 +380,33 @@ def test_prepare_agent_for_workers(builtins):
     assert again == chosen and again.build().act(None) == MetaParams(2.0, 1.0)
     with pytest.raises(AgentError, match="outside"):
         prepare_agent("fixed", {"look_ahead": "8.5", "time_budget": "1"})
+
+
+class _BrokenInit(Agent):
+    def __init__(self):
+        raise RuntimeError("no model here")
+
+    def act(self, obs):
+        return MetaParams(1.0, 1.0)
+
+
+def test_an_agent_whose_init_raises_is_named_not_a_traceback(tmp_path, monkeypatch):
+    import dgbench.plugins as plugins
+
+    monkeypatch.setattr(plugins, "resolve", lambda spec: plugins.AgentSource("broken", _BrokenInit, "test"))
+    with pytest.raises(AgentError, match=r"agent 'broken': __init__ raised RuntimeError: no model here"):
+        plugins.make_agent("broken")
+
+
+def test_run_refuses_an_out_it_cannot_write_before_any_trial(tmp_path):
+    from click.testing import CliRunner
+
+    from dgbench.cli import main
+
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    base = ["run", "--agent", "fixed", "--param", "look_ahead=2", "--param", "time_budget=1", "--setup", "blocks_3_6",
+            "--trials", "1"]
+    for out, why in ((a_file, "not a folder"), (a_file / "under", "cannot create it"), (Path("/dev/null"), "not a folder")):
+        done = CliRunner().invoke(main, [*base, "--out", str(out)])
+        assert done.exit_code == 2 and why in done.output and "Traceback" not in done.output, done.output

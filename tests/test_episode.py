@@ -123,6 +123,21 @@ def test_an_agent_that_raises_ends_its_episode_with_a_named_error():
     assert "raises" in r.trial.error and "ZeroDivisionError" in r.trial.error and "boom" in r.trial.error
 
 
+class Exits(Agent):
+    def __init__(self, how):
+        self.how = how
+
+    def act(self, obs):
+        raise self.how
+
+
+@pytest.mark.parametrize("how", [SystemExit(3), KeyboardInterrupt()])
+def test_an_agent_that_exits_or_interrupts_ends_its_episode_as_its_own_error(how):
+    r = run_episode("test", easy(), Exits(how), "exits", GRASPS["tomato_soup_can"])
+    assert r.trial.outcome == "error"
+    assert "exits" in r.trial.error and type(how).__name__ in r.trial.error and "pipeline" not in r.trial.error
+
+
 def test_an_agent_that_returns_nan_ends_its_episode_with_a_named_error():
     r = run_episode("test", easy(), ReturnsNaN(), "nan", GRASPS["tomato_soup_can"])
     assert r.trial.outcome == "error"

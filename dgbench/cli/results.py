@@ -28,8 +28,15 @@ def score(results_dir, against, exclude_mismatched, leaderboard, plot) -> None:
     from ..results.score import score as score_runs
     from ..results.store import ResultsError
 
+    wrote_scores = True
     try:
-        s = score_runs(results_dir, exclude_mismatched=exclude_mismatched)
+        try:
+            s = score_runs(results_dir, exclude_mismatched=exclude_mismatched)
+        except OSError as e:  # a read-only results folder: score it, keep scores.parquet out of it
+            s = score_runs(results_dir, exclude_mismatched=exclude_mismatched, write=False)
+            wrote_scores = False
+            err_console.print(f"[yellow]note:[/] cannot write {results_dir / 'scores.parquet'} ({e.strerror or e}); "
+                              "scored without it")
     except ResultsError as e:
         _fail(str(e))
     render_scores(console, s)
@@ -37,12 +44,16 @@ def score(results_dir, against, exclude_mismatched, leaderboard, plot) -> None:
 
     paper = load_paper_table()
     figure = None
-    if plot and s.num_rows:
-        from ..results.plot import draw_leaderboard
+    from ..results.plot import draw_leaderboard
 
-        figure = draw_leaderboard(s, leaderboard.parent / "leaderboard.png", paper)
-    write_leaderboard(leaderboard, s, paper, notes=leaderboard_lines(), figure=figure.name if figure else None)
-    console.print(f"wrote {results_dir / 'scores.parquet'}, {leaderboard}" + (f" and {figure}" if figure else ""))
+    try:
+        if plot and s.num_rows:
+            figure = draw_leaderboard(s, leaderboard.parent / "leaderboard.png", paper)
+        write_leaderboard(leaderboard, s, paper, notes=leaderboard_lines(), figure=figure.name if figure else None)
+    except OSError as e:
+        _fail(f"cannot write the leaderboard at {leaderboard} ({e.strerror or e}); pass --leaderboard elsewhere")
+    wrote = ([str(results_dir / "scores.parquet")] if wrote_scores else []) + [str(leaderboard)]
+    console.print(f"wrote {', '.join(wrote)}" + (f" and {figure}" if figure else ""))
     if against:
         try:
             render_paired(console, paired(results_dir, against, exclude_mismatched=exclude_mismatched))

@@ -78,6 +78,24 @@ def list_agents_cmd() -> None:
     console.print(table)
 
 
+def _unwritable(out: Path) -> str | None:
+    """Why results cannot be written under `out`, or None: checked before any trial runs."""
+    import tempfile
+
+    if out.exists() and not out.is_dir():
+        return f"--out {out}: not a folder"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return f"--out {out}: cannot create it ({e.strerror or e})"
+    try:
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".dgbench-write-test-"):
+            pass
+    except OSError as e:
+        return f"--out {out}: cannot write there ({e.strerror or e})"
+    return None
+
+
 def _warn_numerics() -> None:
     from ..numerics import check
 
@@ -123,6 +141,9 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
     rs = RunSpec(setup, spec, clock, str(scenarios) if scenarios else None, cost=cost, iterations=iterations)
     console.print(f"[bold]{spec.label}[/] on [bold]{setup}[/]: {n} trials, {workers} workers, {clock} clock, "
                   f"{cost} cost profile, iterations {iterations} ({spec.origin})")
+    problem = _unwritable(out_dir)
+    if problem:
+        _fail(problem)
     _warn_numerics()
     t0 = time.perf_counter()
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
@@ -137,6 +158,9 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
             store = run_trials(rs, n, str(out_dir), LocalPool(workers), on_result)
         except KeyboardInterrupt:
             _fail("interrupted: finished trials are saved; run the same command to carry on", 130)
+        except OSError as e:  # a full disk, a folder gone or made read-only mid-run
+            _fail(f"writing results under {out_dir} failed ({e.strerror or e}); the trials stored before it are kept: "
+                  "free the space or fix the folder and run the same command to carry on")
         except RuntimeError as e:  # WorkerStartError, or results of another benchmark version
             _fail(str(e))
     from ..results.store import read_trials

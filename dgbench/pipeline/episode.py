@@ -396,7 +396,7 @@ def run_episode(setup: str, trial: Trial, agent: Agent, agent_name: str, grasps:
     obs = episode.reset()
     try:
         agent.reset(episode.info)
-    except Exception as e:  # noqa: BLE001
+    except BaseException as e:  # noqa: BLE001  (sys.exit and KeyboardInterrupt too: the agent's, not the pipeline's)
         return episode.fail(_agent_error(agent_name, "reset", e))
     while True:
         with Stopwatch() as sw:
@@ -404,7 +404,7 @@ def run_episode(setup: str, trial: Trial, agent: Agent, agent_name: str, grasps:
                 raw = agent.act(obs)
             except AgentError as e:
                 return episode.fail(str(e))
-            except Exception as e:  # an agent's bug ends its episode, named, never the run
+            except BaseException as e:  # an agent's bug (sys.exit too) ends its episode, named, never the run
                 return episode.fail(_agent_error(agent_name, "act", e))
         obs, result = episode.step(raw, sw.seconds)
         if result is not None:
