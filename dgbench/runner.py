@@ -20,6 +20,7 @@ import signal
 import time
 import traceback
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from typing import Protocol
 
@@ -253,6 +254,40 @@ def run(spec: RunSpec, n_trials: int, out_dir: str, executor: Executor, on_resul
     meta = RunMeta(spec.setup, spec.agent_label, spec.benchmark_version, spec.clock, _spec_text(spec), n_trials,
                    __version__, spec.numerics, spec.cost, dict(spec.agent.params), spec.iterations, spec.agent.identity)
     store = ResultStore(out_dir, spec.setup, spec.agent_label, meta)
+    with _exclusive(store):
+        return _run_locked(spec, n_trials, store, meta, executor, on_result)
+
+
+class RunLockedError(RuntimeError):
+    """Another process is writing the same run."""
+
+
+@contextmanager
+def _exclusive(store: ResultStore):
+    """Hold ``.<agent>.lock`` in the run's folder while writing it: two runs of one (setup, agent)
+    into one folder would both compute every trial. An flock dies with its process, so a killed
+    run leaves no stale lock."""
+    import fcntl
+
+    store.folder.mkdir(parents=True, exist_ok=True)
+    path = store.folder / f".{store.agent}.lock"
+    with open(path, "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "another process"
+            raise RunLockedError(f"{store.trials_path}: being written by {holder}; wait for it to finish, or pass "
+                                 "another --out") from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"pid {os.getpid()}")
+        f.flush()
+        yield
+
+
+def _run_locked(spec: RunSpec, n_trials: int, store: ResultStore, meta: RunMeta, executor: Executor,
+                on_result: Callable[[TrialOutput, RunProgress], None] | None) -> ResultStore:
     old = store.read_meta()
     if old is not None and old.benchmark_version != spec.benchmark_version:
         raise RuntimeError(

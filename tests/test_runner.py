@@ -139,3 +139,14 @@ def test_a_run_resumes_only_the_same_agent_code(reference, tmp_path):
         run(impostor, N, str(tmp_path), LocalPool(1))
     run(spec(), N, str(tmp_path), LocalPool(64))  # 64 workers asked for one trial left: the pool is capped to 1
     assert rows(tmp_path) == reference
+
+
+def test_two_runs_cannot_write_one_folder_at_once(tmp_path):
+    from dgbench.results.store import ResultStore
+    from dgbench.runner import RunLockedError, _exclusive
+
+    store = ResultStore(tmp_path, SETUP, LABEL)
+    with _exclusive(store):  # another run holds it
+        with pytest.raises(RunLockedError, match=rf"being written by pid {os.getpid()}"):
+            run(spec(), 1, str(tmp_path), LocalPool(1))
+    assert not (tmp_path / SETUP / f"{LABEL}.parquet").exists()  # nothing was computed meanwhile
