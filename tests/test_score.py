@@ -295,3 +295,25 @@ def test_the_leaderboard_goes_beside_the_results_it_scores(tmp_path, monkeypatch
     write_run(results, "random", ["success"])
     out = CliRunner().invoke(main, ["score", "--results", str(results), "--no-plot"])
     assert out.exit_code == 0 and (tmp_path / "LEADERBOARD.md").exists()  # results/ scores into the folder above
+
+
+def test_trials_still_in_parts_are_scored_as_stored(tmp_path):
+    from fake_runs import _trial
+
+    from dgbench.results.score import score as score_runs
+    from dgbench.results.store import ResultStore, RunMeta
+
+    def store(agent):
+        s = ResultStore(tmp_path, "blocks_3_6", agent, RunMeta("blocks_3_6", agent, "v1", "virtual", agent, 5))
+        s.write_meta()
+        return s
+
+    interrupted = store("random")  # Ctrl-C before the first consolidation: parts only
+    interrupted.append([_trial(0, "random"), _trial(1, "random")])
+    resumed = store("fixed")  # consolidated once, then more parts
+    resumed.append([_trial(0, "fixed")])
+    resumed.consolidate()
+    resumed.append([_trial(1, "fixed"), _trial(2, "fixed")])
+    rows = {r["agent"]: r for r in score_runs(tmp_path, write=False).to_pylist()}
+    assert (rows["random"]["n_trials"], rows["random"]["complete"]) == (2, False)
+    assert (rows["fixed"]["n_trials"], rows["fixed"]["n_expected"]) == (3, 5)

@@ -37,7 +37,11 @@ from scipy import stats
 from ..scenario.setups import MAIN_SETUPS
 from .store import (
     OUTCOMES,
+    PARTS_SUFFIX,
+    RESERVED_FOLDERS,
+    TRIALS_SUFFIX,
     ResultsError,
+    ResultStore,
     RunMeta,
     read_run_meta,
     read_table,
@@ -147,7 +151,13 @@ def _only(table: pa.Table, column: str, path: Path, what: str) -> str | None:
 
 
 def _load_run(path: Path) -> Run:
-    table = read_table(path)
+    """The run whose trial file is (or, while its trials are still in parts, will be) `path`:
+    parts count as stored trials, as they do for the runner's resume."""
+    parts = path.with_name(path.name[: -len(TRIALS_SUFFIX)] + PARTS_SUFFIX)
+    if parts.is_dir():
+        table = ResultStore(path.parent.parent, path.parent.name, path.name[: -len(TRIALS_SUFFIX)]).read_trials()
+    else:
+        table = read_table(path)
     meta = read_run_meta(path)
     setup = _only(table, "setup", path, "setups") or (meta.setup if meta else path.parent.name)
     agent = _only(table, "agent", path, "agents") or (meta.agent if meta else path.name[: -len(".parquet")])
@@ -172,7 +182,13 @@ def load_runs(results_dir: str | os.PathLike, exclude_mismatched: bool = False) 
     VersionMismatchError names the files, or, with `exclude_mismatched`, the runs whose version
     is not the setup's most common one are dropped (a tie is still an error).
     """
-    runs = [_load_run(p) for p in trial_files(results_dir)]
+    files = trial_files(results_dir)
+    if Path(results_dir).is_dir():  # runs interrupted before their first consolidation: only parts so far
+        files += sorted(d.with_name(d.name[: -len(PARTS_SUFFIX)] + TRIALS_SUFFIX)
+                        for d in Path(results_dir).glob(f"*/*{PARTS_SUFFIX}")
+                        if d.is_dir() and d.parent.name not in RESERVED_FOLDERS
+                        and not d.with_name(d.name[: -len(PARTS_SUFFIX)] + TRIALS_SUFFIX).exists())
+    runs = [_load_run(p) for p in files]
     seen: dict[tuple[str, str], Path] = {}
     for r in runs:
         key = (r.setup, r.agent)

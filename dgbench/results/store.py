@@ -462,6 +462,12 @@ class ResultStore:
                 raise ResultsError(f"{src}: cannot read parquet: {e}") from e
         return done
 
+    def read_trials(self) -> pa.Table:
+        """The trial rows as consolidation would write them (final file and parts), iterations unread."""
+        sources = [(read_table(self.trials_path), ITERATION_SCHEMA.empty_table())] if self.trials_path.exists() else []
+        sources += [(read_table(part), ITERATION_SCHEMA.empty_table()) for part in self._trial_parts()]
+        return _merge(sources)[0]
+
     def read(self) -> tuple[pa.Table, pa.Table]:
         """(trials, iterations) as consolidation would write them, without writing anything."""
         sources: list[tuple[pa.Table, pa.Table]] = []
