@@ -317,3 +317,23 @@ def test_trials_still_in_parts_are_scored_as_stored(tmp_path):
     rows = {r["agent"]: r for r in score_runs(tmp_path, write=False).to_pylist()}
     assert (rows["random"]["n_trials"], rows["random"]["complete"]) == (2, False)
     assert (rows["fixed"]["n_trials"], rows["fixed"]["n_expected"]) == (3, 5)
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"trial_id": 2000}, "not a trial of blocks_3_6's suite"),
+    ({"grasp_time": -1.0}, "outside the episode"),
+    ({"grasp_time": 31.0}, "outside the episode"),  # after the 30 s episode ended
+])
+def test_rows_a_run_cannot_have_produced_are_refused(tmp_path, change, message):
+    import dataclasses
+
+    from fake_runs import _trial
+
+    from dgbench.results.score import score as score_runs
+
+    s = ResultStore(tmp_path, "blocks_3_6", "x", RunMeta("blocks_3_6", "x", "v1", "virtual", "x", 1))
+    s.write_meta()
+    s.append([dataclasses.replace(_trial(0, "x"), **change)])
+    s.consolidate()
+    with pytest.raises(ResultsError, match=message):
+        score_runs(tmp_path, write=False)

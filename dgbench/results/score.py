@@ -172,7 +172,33 @@ def _load_run(path: Path) -> Run:
     ids = table.column("trial_id").to_numpy()
     if len(np.unique(ids)) != len(ids):
         raise ResultsError(f"{path}: duplicate trial ids (was the run consolidated?)")
+    _check_rows(table, path, setup)
     return Run(path, setup, agent, version, clock, table, meta)
+
+
+def _suite_size(setup: str) -> int | None:
+    """Trials in the frozen suite of `setup`, None when it is not one of dgbench's."""
+    from ..scenario.setups import SETUPS
+    from ..scenario.suites import setup_path
+
+    if setup not in SETUPS or not setup_path(setup).exists():
+        return None
+    return int(json.loads(setup_path(setup).read_text())["generator"]["n_trials"])
+
+
+def _check_rows(table: pa.Table, path: Path, setup: str) -> None:
+    """Rows a run cannot have produced are refused, naming the trial and the field: a trial id
+    outside the suite, a grasping time on a failure, a negative one or one after the episode."""
+    rows = table.select(["trial_id", "success", "grasp_time", "episode_time"]).to_pylist()
+    n = _suite_size(setup)
+    for r in rows:
+        tid, gt = r["trial_id"], r["grasp_time"]
+        if tid < 0 or (n is not None and tid >= n):
+            raise ResultsError(f"{path}: trial {tid} is not a trial of {setup}'s suite (0 to {(n or 1) - 1})")
+        if (gt is not None) != bool(r["success"]):
+            raise ResultsError(f"{path}: trial {tid}: grasp_time {gt!r} with success {r['success']}")
+        if gt is not None and not 0.0 <= gt <= r["episode_time"] + 1e-9:
+            raise ResultsError(f"{path}: trial {tid}: grasp_time {gt} outside the episode (0 to {r['episode_time']} s)")
 
 
 def load_runs(results_dir: str | os.PathLike, exclude_mismatched: bool = False) -> tuple[list[Run], list[Path]]:
