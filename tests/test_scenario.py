@@ -69,6 +69,12 @@ def test_not_json_is_refused(tmp_path):
     _refused(p, match="not valid JSON")
 
 
+def test_nan_anywhere_is_refused_by_name(small, tmp_path):
+    _, path = small
+    edited = _edit(path, tmp_path, lambda raw: raw["generator"].update(seed=float("nan")), fix_checksum=False)
+    _refused(edited, match="NaN is not a number")
+
+
 def test_missing_top_level_field(small, tmp_path):
     _, path = small
     raw = json.loads(path.read_text())

@@ -149,6 +149,14 @@ def save(s: Scenario, path: Path) -> Path:
 # ---------------------------------------------------------------- loading and validation
 
 
+class _NotANumber(ValueError):
+    pass
+
+
+def _no_constant(name: str):
+    raise _NotANumber(name)
+
+
 def load(path: Path, *, ranges=None, known=None) -> Scenario:
     """Reads and validates a scenario file; raises ScenarioError naming file, trial and field.
 
@@ -158,11 +166,13 @@ def load(path: Path, *, ranges=None, known=None) -> Scenario:
     """
     path = Path(path)
     try:
-        raw = json.loads(path.read_text())
+        raw = json.loads(path.read_text(), parse_constant=_no_constant)
     except FileNotFoundError:
         raise ScenarioError(path, "no such file") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ScenarioError(path, f"not valid JSON ({e})") from None
+    except _NotANumber as e:
+        raise ScenarioError(path, f"not valid JSON: {e} is not a number (JSON has no NaN or Infinity)") from None
     if not isinstance(raw, dict):
         raise ScenarioError(path, "top level must be a JSON object")
     for key in ("format_version", "setup", "generator", "checksum", "trials"):
