@@ -337,3 +337,19 @@ def test_rows_a_run_cannot_have_produced_are_refused(tmp_path, change, message):
     s.consolidate()
     with pytest.raises(ResultsError, match=message):
         score_runs(tmp_path, write=False)
+
+
+def test_the_leaderboard_carries_the_paired_comparisons_when_asked(tmp_path):
+    from click.testing import CliRunner
+
+    from dgbench.cli import main
+
+    results = tmp_path / "results"
+    write_run(results, "grid_search", ["success", "collision", "success", "collision"])
+    write_run(results, "random", ["collision", "collision", "success", "success"])
+    board = tmp_path / "LEADERBOARD.md"
+    out = CliRunner().invoke(main, ["score", "--results", str(results), "--leaderboard", str(board), "--no-plot",
+                                    "--against", "grid_search"])
+    assert out.exit_code == 0, out.output
+    text = board.read_text()
+    assert "## Paired comparisons against `grid_search`" in text and "| `random` | 4 |" in text

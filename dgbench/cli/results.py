@@ -42,6 +42,13 @@ def score(results_dir, against, exclude_mismatched, leaderboard, plot) -> None:
     render_scores(console, s)
     from ..agent.tuned import leaderboard_lines
 
+    pairs = None
+    if against:
+        try:
+            pairs = paired(results_dir, against, exclude_mismatched=exclude_mismatched)
+        except ResultsError as e:
+            _fail(str(e))
+
     paper = load_paper_table()
     figure = None
     from ..results.plot import draw_leaderboard
@@ -49,17 +56,14 @@ def score(results_dir, against, exclude_mismatched, leaderboard, plot) -> None:
     try:
         if plot and s.num_rows:
             figure = draw_leaderboard(s, leaderboard.parent / "leaderboard.png", paper)
-        write_leaderboard(leaderboard, s, paper, notes=leaderboard_lines(), figure=figure.name if figure else None)
+        write_leaderboard(leaderboard, s, paper, notes=leaderboard_lines(), figure=figure.name if figure else None,
+                          paired_table=pairs)
     except OSError as e:
         _fail(f"cannot write the leaderboard at {leaderboard} ({e.strerror or e}); pass --leaderboard elsewhere")
     wrote = ([str(results_dir / "scores.parquet")] if wrote_scores else []) + [str(leaderboard)]
     console.print(f"wrote {', '.join(wrote)}" + (f" and {figure}" if figure else ""))
-    if against:
-        try:
-            render_paired(console, paired(results_dir, against, exclude_mismatched=exclude_mismatched))
-        except ResultsError as e:
-            _fail(str(e))
-
+    if pairs is not None:
+        render_paired(console, pairs)
 
 
 @main.command()
