@@ -150,12 +150,15 @@ def _episode_in_child(w: _Worker, trial_id: int, observer=None) -> TrialOutput:
 
 
 def _error_output(w: _Worker, trial_id: int, message: str) -> TrialOutput:
-    trial = w.scenario.trials[trial_id]
+    return _error_row(w.spec, trial_id, w.scenario.trials[trial_id].seed, message)
+
+
+def _error_row(spec: RunSpec, trial_id: int, seed: int, message: str) -> TrialOutput:
     row = TrialRow(
-        setup=w.spec.setup, trial_id=trial_id, agent=w.spec.agent_label, benchmark_version=w.spec.benchmark_version,
-        clock=w.spec.clock, outcome="error", success=False, grasp_time=None, episode_time=0.0, iterations=0,
+        setup=spec.setup, trial_id=trial_id, agent=spec.agent_label, benchmark_version=spec.benchmark_version,
+        clock=spec.clock, outcome="error", success=False, grasp_time=None, episode_time=0.0, iterations=0,
         t_agent=0.0, t_prediction=0.0, t_ik=0.0, t_grasp_planning=0.0, t_motion_planning=0.0, collision_checks=0,
-        clipped_actions=0, error=message, seed=trial.seed,
+        clipped_actions=0, error=message, seed=seed,
     )
     return TrialOutput(trial_id, row, [])
 
@@ -207,20 +210,116 @@ def _forked(episode: Callable[..., TrialOutput], trial_id: int, *args) -> TrialO
     return _error_output(w, trial_id, f"episode process died ({how}) without a result")
 
 
-class LocalPool:
-    """Worker processes on this machine (spawned, so none inherits a used OMPL generator)."""
+def _serve(spec: RunSpec, conn) -> None:
+    """A worker process: build once, then run the trials the driver sends, one at a time."""
+    _init(spec)
+    while True:
+        try:
+            trial_id = conn.recv()
+        except EOFError:  # the driver is gone
+            return
+        if trial_id is None:
+            return
+        try:
+            conn.send(("done", run_trial(trial_id)))
+        except WorkerStartError as e:
+            conn.send(("start_error", str(e)))
+            return
 
-    def __init__(self, workers: int):
+
+class LocalPool:
+    """Worker processes on this machine (spawned, so none inherits a used OMPL generator).
+
+    Each worker holds one trial at a time. A worker that dies (kill -9, the OOM killer) loses
+    only its trial in flight: a new worker takes its place and the trial runs again, up to
+    ``retries`` times, after which it is stored as an error naming how the worker died. The
+    run never waits on a dead process."""
+
+    def __init__(self, workers: int, retries: int = 2):
         self.workers = max(1, workers)
+        self.retries = retries
 
     def run(self, spec: RunSpec, trial_ids: list[int]) -> Iterator[TrialOutput]:
+        from multiprocessing.connection import wait
+
         if not trial_ids:
             return
         spec = resolved(spec)
         ctx = mp.get_context("spawn")
-        # never more workers than trials to run: each costs a whole simulator in memory
-        with ctx.Pool(min(self.workers, len(trial_ids)), initializer=_init, initargs=(spec,)) as pool:
-            yield from pool.imap_unordered(run_trial, trial_ids, chunksize=1)
+        todo = list(reversed(trial_ids))  # pop() takes them in the order given
+        deaths: dict[int, int] = {}
+        slots: dict[object, list] = {}  # conn -> [process, trial in flight or None]
+
+        def start() -> None:
+            mine, theirs = ctx.Pipe()
+            proc = ctx.Process(target=_serve, args=(spec, theirs), daemon=True)
+            proc.start()
+            theirs.close()
+            slots[mine] = [proc, None]
+
+        def feed(conn) -> None:
+            slot = slots[conn]
+            if todo:
+                slot[1] = todo.pop()
+                conn.send(slot[1])
+            else:
+                slot[1] = None
+
+        try:
+            for _ in range(min(self.workers, len(trial_ids))):  # never more workers than trials
+                start()
+            for conn in list(slots):
+                feed(conn)
+            while any(slot[1] is not None for slot in slots.values()):
+                busy = [c for c, slot in slots.items() if slot[1] is not None]
+                for conn in wait(busy + [slots[c][0].sentinel for c in busy]):
+                    if conn not in slots:  # a sentinel: its connection is read (EOF) below
+                        continue
+                    proc, trial = slots[conn]
+                    try:
+                        kind, payload = conn.recv()
+                    except (EOFError, OSError):  # the worker died with this trial in flight
+                        proc.join()
+                        del slots[conn]
+                        deaths[trial] = deaths.get(trial, 0) + 1
+                        how = _death(proc.exitcode)
+                        if deaths[trial] > self.retries:
+                            yield self._given_up(spec, trial, how, deaths[trial])
+                        else:
+                            todo.append(trial)
+                        if todo:
+                            start()
+                            feed(list(slots)[-1])
+                        continue
+                    if kind == "start_error":
+                        raise WorkerStartError(payload)
+                    yield payload
+                    feed(conn)
+        finally:
+            for conn, (proc, _) in slots.items():
+                try:
+                    conn.send(None)
+                except OSError:
+                    pass
+            for conn, (proc, _) in slots.items():
+                proc.join(timeout=5)
+                if proc.is_alive():
+                    proc.terminate()
+                    proc.join()
+                conn.close()
+
+    @staticmethod
+    def _given_up(spec: RunSpec, trial_id: int, how: str, times: int) -> TrialOutput:
+        from .scenario.suites import load_setup
+
+        seed = load_setup(spec.setup, spec.scenarios_dir).trials[trial_id].seed
+        return _error_row(spec, trial_id, seed, f"worker process died {times} times running this trial (last: {how})")
+
+
+def _death(exitcode: int | None) -> str:
+    if exitcode is not None and exitcode < 0:
+        return f"signal {-exitcode}"
+    return f"exit status {exitcode}"
 
 
 def run_in_worker(spec: RunSpec, episode: Callable[..., TrialOutput], trial_id: int, *args) -> TrialOutput:

@@ -150,3 +150,50 @@ def test_two_runs_cannot_write_one_folder_at_once(tmp_path):
         with pytest.raises(RunLockedError, match=rf"being written by pid {os.getpid()}"):
             run(spec(), 1, str(tmp_path), LocalPool(1))
     assert not (tmp_path / SETUP / f"{LABEL}.parquet").exists()  # nothing was computed meanwhile
+
+
+KILLER = '''
+import os, signal
+from pathlib import Path
+
+from dgbench_agents.fixed import FixedAgent
+
+
+class KillsItsWorkerOnce(FixedAgent):
+    """Kills the worker process running its episode (as the OOM killer would), once per marker."""
+
+    def __init__(self, look_ahead: float, time_budget: float, marker: str, times: int = 1):
+        super().__init__(look_ahead, time_budget)
+        self.marker, self.times = Path(marker), times
+
+    def act(self, obs):
+        done = int(self.marker.read_text()) if self.marker.exists() else 0
+        if done < self.times:
+            self.marker.write_text(str(done + 1))
+            os.kill(os.getppid(), signal.SIGKILL)  # the episode runs in a child forked from the worker
+        return super().act(obs)
+'''
+
+
+def test_a_worker_killed_mid_trial_is_replaced_and_its_trial_rerun(reference, tmp_path):
+    agent_file = tmp_path / "killer.py"
+    agent_file.write_text(KILLER)
+    params = {**FIXED, "marker": str(tmp_path / "killed")}
+    killer = spec(f"{agent_file}:KillsItsWorkerOnce", params)
+    run(killer, N, str(tmp_path / "out"), LocalPool(1))
+    trials, iterations = rows(tmp_path / "out", killer.agent_label)
+    strip = lambda rs: [{k: v for k, v in r.items() if k != "agent"} for r in rs]  # noqa: E731
+    ref_trials, ref_iterations = reference
+    assert (tmp_path / "killed").read_text() == "1"
+    assert strip(trials) == strip(ref_trials) and strip(iterations) == strip(ref_iterations)
+
+
+def test_a_trial_that_keeps_killing_its_worker_is_stored_as_an_error(tmp_path):
+    agent_file = tmp_path / "killer.py"
+    agent_file.write_text(KILLER)
+    params = {**FIXED, "marker": str(tmp_path / "killed"), "times": 99}
+    killer = spec(f"{agent_file}:KillsItsWorkerOnce", params)
+    run(killer, 1, str(tmp_path / "out"), LocalPool(1, retries=2))
+    trials, _ = rows(tmp_path / "out", killer.agent_label)
+    assert [t["outcome"] for t in trials] == ["error"]
+    assert "worker process died 3 times" in trials[0]["error"] and "signal 9" in trials[0]["error"]

@@ -43,7 +43,7 @@ RUN_SUFFIX = ".run.json"
 PARTS_SUFFIX = ".parts"
 ITERATION_POLICIES = ("full", "sample", "none")  # which trials' iteration rows a run writes
 SAMPLE_TRIALS = 50  # "sample": the first 50 trials of the suite (a reference set for tests and trace)
-_NAME = re.compile(r"^[A-Za-z0-9_+\-][A-Za-z0-9_.+=\-]*$")  # `=` appears in agent labels (fixed_look_ahead=2_...)
+_NAME = re.compile(r"^[A-Za-z0-9_+\-][A-Za-z0-9_.+=%\-]*$")  # labels hold `=` (fixed_look_ahead=2_...) and %XX escapes (a path in a parameter)
 
 
 def _f(name: str, type_: pa.DataType, doc: str, nullable: bool = False) -> pa.Field:
@@ -385,7 +385,7 @@ class ResultStore:
     def __init__(self, directory: str | os.PathLike, setup: str, agent: str, meta: RunMeta | None = None):
         for what, name in (("setup", setup), ("agent", agent)):
             if not _NAME.match(name) or name.endswith((".iterations", ".run", PARTS_SUFFIX)):
-                raise ValueError(f"{what} name {name!r} is not usable as a file name (letters, digits, _ . + - =)")
+                raise ValueError(f"{what} name {name!r} is not usable as a file name (letters, digits, _ . + - = %)")
         if meta is not None and (meta.setup, meta.agent) != (setup, agent):
             raise ValueError(f"run metadata is for {meta.setup}/{meta.agent}, not {setup}/{agent}")
         self.setup, self.agent, self.meta = setup, agent, meta
