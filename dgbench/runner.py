@@ -47,6 +47,7 @@ class RunSpec:
     iterations: str = "full"  # which trials' iteration rows are stored (results.ITERATION_POLICIES); rows are the same
     benchmark_version: str = ""  # suite checksum + cost profile + dgbench: filled in by `resolved`
     numerics: str = ""  # the driver's numerics.fingerprint(); a worker with other numerics refuses to start
+    trial_timeout: float = 1800.0  # s of wall clock per trial before its episode is killed (an error row); not in the rows
 
     def __post_init__(self):
         if self.iterations not in ITERATION_POLICIES:
@@ -201,13 +202,35 @@ def _forked(episode: Callable[..., TrialOutput], trial_id: int, *args) -> TrialO
             f.write(data)
         os._exit(0)
     os.close(wfd)
-    with os.fdopen(r, "rb") as f:
-        data = f.read()
+    data = _read_until(r, time.monotonic() + w.spec.trial_timeout)
+    if data is None:  # still running at the limit: an agent that hangs, most likely
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        return _error_output(w, trial_id, f"the episode ran past the {w.spec.trial_timeout:g} s wall-clock limit per "
+                             "trial (--trial-timeout) and was killed: an agent that blocks or loops?")
     _, status = os.waitpid(pid, 0)
     if data:
         return pickle.loads(data)
     how = f"signal {os.WTERMSIG(status)}" if os.WIFSIGNALED(status) else f"exit status {os.WEXITSTATUS(status)}"
     return _error_output(w, trial_id, f"episode process died ({how}) without a result")
+
+
+def _read_until(fd: int, deadline: float) -> bytes | None:
+    """All of a pipe until its writer closes it, or None at the deadline (the fd is closed either way)."""
+    import select
+
+    chunks = []
+    try:
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([fd], [], [], left)[0]:
+                return None
+            chunk = os.read(fd, 1 << 20)
+            if not chunk:
+                return b"".join(chunks)
+            chunks.append(chunk)
+    finally:
+        os.close(fd)
 
 
 def _serve(spec: RunSpec, conn) -> None:

@@ -197,3 +197,26 @@ def test_a_trial_that_keeps_killing_its_worker_is_stored_as_an_error(tmp_path):
     trials, _ = rows(tmp_path / "out", killer.agent_label)
     assert [t["outcome"] for t in trials] == ["error"]
     assert "worker process died 3 times" in trials[0]["error"] and "signal 9" in trials[0]["error"]
+
+
+HANGS = '''
+import time
+
+from dgbench_agents.fixed import FixedAgent
+
+
+class Hangs(FixedAgent):
+    def act(self, obs):
+        time.sleep(3600)
+'''
+
+
+def test_a_trial_that_hangs_is_killed_at_its_wall_clock_limit(tmp_path):
+    agent_file = tmp_path / "hangs.py"
+    agent_file.write_text(HANGS)
+    hangs = replace(spec(f"{agent_file}:Hangs"), trial_timeout=3.0)
+    t0 = time.monotonic()
+    run(hangs, 1, str(tmp_path / "out"), LocalPool(1))
+    trials, _ = rows(tmp_path / "out", hangs.agent_label)
+    assert [t["outcome"] for t in trials] == ["error"] and "3 s wall-clock limit" in trials[0]["error"]
+    assert time.monotonic() - t0 < 120

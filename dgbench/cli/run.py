@@ -117,7 +117,10 @@ def _warn_numerics() -> None:
 @click.option("--iterations", type=click.Choice(["full", "sample", "none"]), default="full", show_default=True,
               help="Iteration rows written: every trial's, the first 50 trials' (sample), or none. Trial rows are the "
                    "same; dgbench trace reruns a trial whose iterations are not stored.")
-def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenarios, iterations) -> None:
+@click.option("--trial-timeout", type=click.FloatRange(min=1), default=1800.0, show_default=True,
+              help="Wall-clock seconds a trial may take before its episode is killed and stored as an error "
+                   "(an agent that hangs); never part of the rows otherwise.")
+def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenarios, iterations, trial_timeout) -> None:
     """Runs an agent on a setup's frozen trials; resumes where a previous run stopped."""
 
     from ..agent import AgentError
@@ -138,7 +141,8 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
     if trials and trials > n:
         err_console.print(f"[yellow]note:[/] {setup} has {n:,} trials: running all {n:,}, not {trials:,}")
     workers = workers or os.cpu_count() or 1
-    rs = RunSpec(setup, spec, clock, str(scenarios) if scenarios else None, cost=cost, iterations=iterations)
+    rs = RunSpec(setup, spec, clock, str(scenarios) if scenarios else None, cost=cost, iterations=iterations,
+                 trial_timeout=trial_timeout)
     console.print(f"[bold]{spec.label}[/] on [bold]{setup}[/]: {n} trials, {workers} workers, {clock} clock, "
                   f"{cost} cost profile, iterations {iterations} ({spec.origin})")
     problem = _unwritable(out_dir)
