@@ -258,7 +258,7 @@ class LocalPool:
     ``retries`` times, after which it is stored as an error naming how the worker died. The
     run never waits on a dead process."""
 
-    def __init__(self, workers: int, retries: int = 2):
+    def __init__(self, workers: int, retries: int = 3):
         self.workers = max(1, workers)
         self.retries = retries
 
@@ -432,6 +432,7 @@ def _run_locked(spec: RunSpec, n_trials: int, store: ResultStore, meta: RunMeta,
         meta = replace(old if old.n_trials >= n_trials else meta, iterations=policy,
                        agent_identity=old.agent_identity or spec.agent.identity)
     store.write_meta(meta)
+    store.meta = meta  # what the consolidated files carry too (a shorter rerun does not shrink n_trials)
     todo = [k for k in range(n_trials) if k not in done]
     resumed = len([k for k in done if k < n_trials])
     progress = RunProgress(done=resumed, resumed=resumed, total=n_trials)
@@ -458,7 +459,8 @@ def _run_locked(spec: RunSpec, n_trials: int, store: ResultStore, meta: RunMeta,
                 flush()
     finally:
         flush()  # whatever finished is kept, even on Ctrl-C
-    store.consolidate()
+    if store.has_parts() or not store.trials_path.exists():  # nothing new: the stored files stay as they are
+        store.consolidate()
     return store
 
 

@@ -193,7 +193,7 @@ def test_a_trial_that_keeps_killing_its_worker_is_stored_as_an_error(tmp_path):
     agent_file.write_text(KILLER)
     params = {**FIXED, "marker": str(tmp_path / "killed"), "times": 99}
     killer = spec(f"{agent_file}:KillsItsWorkerOnce", params)
-    run(killer, 1, str(tmp_path / "out"), LocalPool(1, retries=2))
+    run(killer, 1, str(tmp_path / "out"), LocalPool(1, retries=2))  # the default is 3
     trials, _ = rows(tmp_path / "out", killer.agent_label)
     assert [t["outcome"] for t in trials] == ["error"]
     assert "worker process died 3 times" in trials[0]["error"] and "signal 9" in trials[0]["error"]
@@ -220,3 +220,66 @@ def test_a_trial_that_hangs_is_killed_at_its_wall_clock_limit(tmp_path):
     trials, _ = rows(tmp_path / "out", hangs.agent_label)
     assert [t["outcome"] for t in trials] == ["error"] and "3 s wall-clock limit" in trials[0]["error"]
     assert time.monotonic() - t0 < 120
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:  # field 4 of /proc/<pid>/stat: the parent
+            out.append(int(stat.parent.name))
+    return out
+
+
+@pytest.mark.slow
+def test_workers_killed_twenty_times_over_a_run_lose_and_duplicate_nothing(tmp_path):
+    import random
+    import threading
+
+    n = 16
+    ref = tmp_path / "ref"
+    run(spec(), n, str(ref), LocalPool(2))
+    cmd = [sys.executable, "-m", "dgbench.cli", "run", "--agent", "fixed", "--param", "look_ahead=2", "--param",
+           "time_budget=0.2", "--setup", SETUP, "--trials", str(n), "--workers", "2", "--out", str(tmp_path / "out")]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    kills, rng = [], random.Random(0)
+
+    def killer():
+        while len(kills) < 20 and proc.poll() is None:
+            time.sleep(rng.uniform(1.5, 4.0))
+            workers = _children(proc.pid)
+            if workers:
+                victim = rng.choice(workers)
+                try:
+                    os.kill(victim, signal.SIGKILL)
+                    kills.append(victim)
+                except ProcessLookupError:
+                    pass
+
+    t = threading.Thread(target=killer)
+    t.start()
+    _, err = proc.communicate(timeout=1800)
+    t.join()
+    assert proc.returncode == 0, err[-2000:]
+    trials, iterations = rows(tmp_path / "out")
+    ref_trials, ref_iterations = rows(ref)
+    assert len(kills) >= 10, kills  # the run lasted long enough to be hit many times
+    assert [r["trial_id"] for r in trials] == list(range(n))
+    ok = [r for r in trials if r["outcome"] != "error"]
+    assert ok == [r for r in ref_trials if r["trial_id"] in {o["trial_id"] for o in ok}]  # reruns: the same rows
+    given_up = [r for r in trials if r["outcome"] == "error"]  # only a trial whose worker was killed 4 times
+    assert all("worker process died 4 times" in r["error"] for r in given_up) and len(given_up) <= 2, given_up
+
+
+def test_a_shorter_rerun_leaves_the_stored_run_as_it_was(reference, tmp_path):
+    from dgbench.results.store import read_run_meta
+
+    run(spec(), N, str(tmp_path), LocalPool(1))
+    path = tmp_path / SETUP / f"{LABEL}.parquet"
+    before = path.read_bytes(), (tmp_path / SETUP / f"{LABEL}.iterations.parquet").read_bytes()
+    run(spec(), 1, str(tmp_path), LocalPool(1))  # every trial asked for is stored: nothing to do
+    assert (path.read_bytes(), (tmp_path / SETUP / f"{LABEL}.iterations.parquet").read_bytes()) == before
+    assert read_run_meta(path).n_trials == N

@@ -445,6 +445,10 @@ class ResultStore:
             return []
         return sorted(self.parts_dir.glob(f"*.trials{TRIALS_SUFFIX}"))
 
+    def has_parts(self) -> bool:
+        """Trials appended since the last consolidation?"""
+        return bool(self._trial_parts())
+
     @staticmethod
     def _iterations_of(part: Path) -> Path:
         return part.with_name(part.name[: -len(f".trials{TRIALS_SUFFIX}")] + ITERATIONS_SUFFIX)
