@@ -1,11 +1,10 @@
 """The learned meta-controller, MC(T+L), and its ablations MC(T) and MC(L) (paper, Sec. "Baselines").
 
 A checkpoint is the file `dgbench train mc` writes (``checkpoint.zip``: stable-baselines3's
-zip with a ``dgbench_mc.json`` record of the variant and the fixed value). Agents import only
-the agent API, numpy and torch, so this module does not load it with SB3: it reads the actor's
-weights (``policy.pth``) and rebuilds the actor (LSTM 64 over the 5 iterations, FC 64 + tanh,
-the mean layer), the same layers as `dgbench.learning.ppo` (the tests check both give the
-same means). The action is deterministic: the policy mean, clipped to the action space; the
+zip with a ``dgbench_mc.json`` record of the variant and the fixed value, and the actor alone
+as a plain state dict, ``actor.pt``). Agents import only the agent API, numpy and torch: this
+module loads ``actor.pt`` into the agent API's `dgbench.agent.actor.Actor`, the network the
+training's policy is built from (the tests check both give the same means). The action is deterministic: the policy mean, clipped to the action space; the
 uncontrolled parameter of MC(T)/MC(L) is the fixed value it was trained with. CPU only.
 
 Default checkpoint: the package's ``data/mc/<variant>.zip``; none is shipped yet, so without
@@ -22,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dgbench.agent import ACTION_HIGH, ACTION_LOW, HISTORY, OBS_DIM, Agent, MetaParams, Observation
+from dgbench.agent import ACTION_HIGH, ACTION_LOW, Agent, MetaParams, Observation
 
 NAMES = ("look_ahead", "time_budget")
 
@@ -40,25 +39,6 @@ def _torch():
     return torch
 
 
-def _actor(n_out: int, hidden: int = 64):
-    """The actor: LSTM over the 5 iterations, FC + tanh, the mean layer."""
-    torch = _torch()
-    nn = torch.nn
-
-    class Actor(nn.Module):
-        def __init__(self):
-            super().__init__()
-            self.lstm = nn.LSTM(OBS_DIM, hidden, batch_first=True)
-            self.fc = nn.Sequential(nn.Linear(hidden, hidden), nn.Tanh())
-            self.mean = nn.Linear(hidden, n_out)
-
-        def forward(self, flat):
-            out, _ = self.lstm(flat.reshape(-1, HISTORY, OBS_DIM))
-            return self.mean(self.fc(out[:, -1]))
-
-    return Actor()
-
-
 def load_actor(path: str | Path, variant: str) -> tuple[object, dict]:
     """The actor and the dgbench record of a `dgbench train mc` checkpoint; ValueError naming what is wrong."""
     torch = _torch()
@@ -67,21 +47,19 @@ def load_actor(path: str | Path, variant: str) -> tuple[object, dict]:
         raise ValueError(f"mc_{variant}: no checkpoint at {path}. Train one with "
                          f"`dgbench train mc --variant {variant} --episodes N`, then pass "
                          f"--param checkpoint=results/training/mc_{variant}/seed_0/checkpoint.zip")
+    from dgbench.agent.actor import ACTOR_FILE, Actor
+
     try:
         with zipfile.ZipFile(path) as z:
             meta = json.loads(z.read("dgbench_mc.json"))
-            state = torch.load(io.BytesIO(z.read("policy.pth")), map_location="cpu", weights_only=True)
+            state = torch.load(io.BytesIO(z.read(ACTOR_FILE)), map_location="cpu", weights_only=True)
     except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, RuntimeError) as e:
         raise ValueError(f"{path}: not a dgbench meta-controller checkpoint ({e})") from None
     if meta.get("variant") != variant:
         raise ValueError(f"{path} is a mc_{meta.get('variant')} checkpoint; this agent is mc_{variant}")
-    n_out = len(meta["controls"])
-    actor = _actor(n_out)
-    prefix = "mlp_extractor.actor."
-    mine = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
-    mine.update({f"mean.{k[len('action_net.'):]}": v for k, v in state.items() if k.startswith("action_net.")})
+    actor = Actor(len(meta["controls"]))
     try:
-        actor.load_state_dict(mine)
+        actor.load_state_dict(state)
     except RuntimeError as e:
         raise ValueError(f"{path}: the actor's weights do not fit the meta-controller's layers ({e})") from None
     return actor.eval(), meta

@@ -161,31 +161,41 @@ def read_meta(path: str | os.PathLike) -> dict:
 
 
 def _atomic_save(model, path: Path, meta: dict) -> None:
+    import torch
+
+    from ..agent.actor import ACTOR_FILE
+    from .ppo import actor_state
+
     tmp = path.with_name(path.name + ".tmp")
     buf = io.BytesIO()
     model.save(buf)
     with open(tmp, "wb") as f:
         f.write(buf.getvalue())
+    actor = io.BytesIO()
+    torch.save(actor_state(model.policy), actor)
     with zipfile.ZipFile(tmp, "a") as z:
         z.writestr(META_NAME, json.dumps(meta, indent=1))
+        z.writestr(ACTOR_FILE, actor.getvalue())  # the actor alone, as a plain state dict: what the agents load
     os.replace(tmp, path)
 
 
-SHIPPED_MEMBERS = ("policy.pth", META_NAME)  # what an agent reads: the weights and the record
 SNAPSHOT_EVERY = 1000  # episodes between the slim snapshots a run keeps (for choosing a checkpoint later)
 
 
 def export_actor(checkpoint: str | os.PathLike, out: str | os.PathLike, note: dict | None = None) -> Path:
-    """A slim copy of a checkpoint for shipping (the policy's weights and the dgbench record,
-    without the optimizer's state: a third of the size); ``note`` is added to the record
+    """A slim copy of a checkpoint for shipping (the actor's plain state dict and the dgbench
+    record, without SB3's policy, critic and optimizer); ``note`` is added to the record
     (e.g. where it came from). The mc agents read it like the full checkpoint."""
+    from ..agent.actor import ACTOR_FILE
+
+    shipped = (ACTOR_FILE, META_NAME)  # what an agent reads: the actor's plain weights and the record
     src, out = Path(checkpoint), Path(out)
     meta = read_meta(src)
     meta.update(note or {})
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     with zipfile.ZipFile(src) as z, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as w:
-        for name in SHIPPED_MEMBERS:
+        for name in shipped:
             w.writestr(name, json.dumps(meta, indent=1) if name == META_NAME else z.read(name))
     os.replace(tmp, out)
     return out

@@ -34,9 +34,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
 from torch import nn
 
-from ..agent import HISTORY, OBS_DIM
+from ..agent.actor import HIDDEN, Actor, LstmFc
 
-HIDDEN = 64  # LSTM hidden size and the FC layer after it (paper)
 GAMMA = 0.95  # paper
 STD_START, STD_STEP, STD_END, STD_EVERY = 1.0, 0.05, 0.05, 5000  # paper: -0.05 per 5,000 episodes
 PPO_DEFAULTS = dict(learning_rate=3e-4, n_steps=512, batch_size=64, n_epochs=10, clip_range=0.2,
@@ -52,19 +51,6 @@ def std_at(episodes: int, every: int = STD_EVERY) -> float:
         raise ValueError(f"std_at: every must be >= 1 episode, got {every}")
     steps = episodes // every
     return max(STD_END, round(STD_START - STD_STEP * steps, 10))
-
-
-class LstmFc(nn.Module):
-    """An LSTM (hidden 64) over the 5 stacked iterations, then FC 64 + tanh on its last output."""
-
-    def __init__(self, hidden: int = HIDDEN):
-        super().__init__()
-        self.lstm = nn.LSTM(OBS_DIM, hidden, batch_first=True)
-        self.fc = nn.Sequential(nn.Linear(hidden, hidden), nn.Tanh())
-
-    def forward(self, flat: torch.Tensor) -> torch.Tensor:
-        out, _ = self.lstm(flat.reshape(-1, HISTORY, OBS_DIM))
-        return self.fc(out[:, -1])
 
 
 class LstmExtractor(nn.Module):
@@ -83,6 +69,14 @@ class LstmExtractor(nn.Module):
 
     def forward_critic(self, features: torch.Tensor) -> torch.Tensor:
         return self.critic(features)
+
+
+def actor_state(policy: "McPolicy") -> dict:
+    """The policy's actor as a plain `dgbench.agent.actor.Actor` state dict (what the agents load)."""
+    actor = Actor(policy.action_net.out_features)
+    actor.body.load_state_dict(policy.mlp_extractor.actor.state_dict())
+    actor.mean.load_state_dict(policy.action_net.state_dict())
+    return {k: v.detach().clone() for k, v in actor.state_dict().items()}
 
 
 class McPolicy(ActorCriticPolicy):
