@@ -82,3 +82,19 @@ def test_short_trials_reproduce_the_committed_rows():
 @pytest.mark.slow
 def test_every_committed_trial_reproduces():
     _compare(sorted(read_trials(REFERENCE).column("trial_id").to_pylist()))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("setup", ["blocks_7_9", "household", "cluttered_household"])
+def test_the_other_setups_committed_rows_reproduce(setup):
+    """Every fourth of the first 50 trials of each other leaderboard run (those whose iteration
+    rows are stored), trial and iteration rows, through `dgbench.rerun` (as trace and replay use it)."""
+    from dgbench.rerun import rerun
+
+    _reference()  # the same numerics rule
+    path = RESULTS / setup / REFERENCE.name
+    outs = rerun(path, list(range(0, 50, 4)))  # raises naming the column if a trial row differs
+    stored = read_iterations(path).to_pylist()
+    for out in outs:
+        want = [r for r in stored if r["trial_id"] == out.trial_id]
+        assert [r.to_dict() for r in out.iterations] == want, f"{setup} trial {out.trial_id}: iteration rows differ"
