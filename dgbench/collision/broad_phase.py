@@ -486,9 +486,11 @@ def _stack(q, cos, sin) -> list:
 
 
 _DEEP = 100.0  # m: half extent of the box under z = 0 that stands for the ground
-_TABLE_FRAMES = (2, 3, 4)  # upper arm, forearm, wrist_1: turned by Ry(a2), Ry(a3), Ry(a4) in S
+_TABLE_FRAMES = tuple(FRAMES.index(n) for n in ("upper_arm_link", "forearm_link", "wrist_1_link"))  # turned by Ry(a2..a4) in S
 _TABLE_ROWS = [3 * f + 2 for f in _TABLE_FRAMES]  # their z rows in the frame stack
-_FOREARM, _WRIST_FRAMES = 3, (5, 6, 7)  # the forearm, and wrist_2, wrist_3, tool0 (the gripper)
+_FOREARM = FRAMES.index("forearm_link")
+_WRIST_FRAMES = tuple(FRAMES.index(n) for n in ("wrist_2_link", "wrist_3_link", "tool0"))  # and the gripper on tool0
+assert (_TABLE_FRAMES, _FOREARM, _WRIST_FRAMES) == ((2, 3, 4), 3, (5, 6, 7))  # the kernels' layout
 
 
 class BroadPhase:
