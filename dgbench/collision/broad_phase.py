@@ -270,26 +270,29 @@ def _hull_data(vertex_bytes: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray,
 FACE_POINTS = 64  # centres of a link's largest hull faces, tested for lying inside an obstacle
 
 
-def _facets(vertices: np.ndarray) -> np.ndarray:
-    """The hull's faces as rows (n, d): unit outward normal n, offset d (inside: n.x + d <= 0),
-    largest first (a point outside usually fails one of them early)."""
+def _hull_largest_first(vertices: np.ndarray):
+    """(hull, its triangles, their indices by decreasing area): the order the three users below
+    take the hull's faces in."""
     from scipy.spatial import ConvexHull
 
     hull = ConvexHull(vertices)
     tri = vertices[hull.simplices]
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    return np.ascontiguousarray(hull.equations[np.argsort(-area, kind="stable")])
+    return hull, tri, np.argsort(-area, kind="stable")
+
+
+def _facets(vertices: np.ndarray) -> np.ndarray:
+    """The hull's faces as rows (n, d): unit outward normal n, offset d (inside: n.x + d <= 0),
+    largest first (a point outside usually fails one of them early)."""
+    hull, _, order = _hull_largest_first(vertices)
+    return np.ascontiguousarray(hull.equations[order])
 
 
 def _points_on_hull(vertices: np.ndarray) -> np.ndarray:
     """The hull's vertices, then the centres of its largest faces (points of the hull too:
     one inside an obstacle shows a contact that no vertex shows, a box edge across a face)."""
-    from scipy.spatial import ConvexHull
-
-    hull = ConvexHull(vertices)
-    tri = vertices[hull.simplices]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    centres = tri.mean(axis=1)[np.argsort(-area, kind="stable")[:FACE_POINTS]]
+    _, tri, order = _hull_largest_first(vertices)
+    centres = tri.mean(axis=1)[order[:FACE_POINTS]]
     return np.concatenate([vertices, centres])
 
 
@@ -298,13 +301,9 @@ def _separating_directions(vertices: np.ndarray) -> tuple[np.ndarray, int]:
     normals: the normals of the hull's largest faces (distinct ones, largest first), then
     64 roughly uniform directions. The support along each is exact, so every direction
     gives a valid certificate; these are the ones likely to separate."""
-    from scipy.spatial import ConvexHull
-
-    hull = ConvexHull(vertices)
-    tri = vertices[hull.simplices]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    hull, _, order = _hull_largest_first(vertices)
     faces: list[np.ndarray] = []
-    for i in np.argsort(-area, kind="stable"):
+    for i in order:
         n = hull.equations[i, :3]
         if all(float(n @ f) < 0.999 for f in faces):  # not within 2.6 degrees of one taken
             faces.append(n)
