@@ -17,6 +17,28 @@ from dgbench.pipeline.episode import PLANNING_MARGIN, inflated
 from dgbench.scenario.suites import load_setup
 from dgbench.sim.robot import _collision_vertices
 
+
+def _frames(q) -> np.ndarray:
+    """(N, 8, 4, 4) poses of bp.FRAMES in the base frame for q (N, 6), from the broad phase's own
+    closed-form chain (what its kernels compute), to compare with kinematics.link_frames."""
+    q = np.asarray(q, dtype=float).reshape(-1, 6)
+    n = len(q)
+    S = np.moveaxis(np.array(bp._chain(q.T, np.cos, np.sin)).reshape(7, 3, 4, n), -1, 0)
+    out = np.zeros((n, 8, 4, 4))
+    out[:, 0] = np.eye(4)
+    out[:, 1:, :3] = np.einsum("nij,nfjk->nfik", bp._rz(q[:, 0]), S)
+    out[:, 1:, 3, 3] = 1.0
+    return out
+
+
+def _sphere_centres(b: bp.BroadPhase, q) -> np.ndarray:
+    """World centres (N, S, 3) of the broad phase's spheres for configurations q (N, 6)."""
+    out = []
+    for row in np.asarray(q, dtype=float).reshape(-1, 6).tolist():
+        c, s = math.cos(row[0]), math.sin(row[0])
+        out.append(b._frames(row)[1][:3].T @ np.array(((c, s, 0.0), (-s, c, 0.0), (0.0, 0.0, 1.0))))
+    return np.array(out)
+
 SETUPS = ("blocks_3_6", "blocks_7_9", "household", "cluttered_household")
 HOME = np.array([0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0])
 
@@ -113,7 +135,7 @@ def _boundary(scene: PlanningScene, qs: np.ndarray, rng, n_edges: int) -> np.nda
 
 def test_closed_form_frames_match_kinematics():
     q = np.random.default_rng(0).uniform(-math.pi, math.pi, (200, 6))
-    F = bp.frames(q)
+    F = _frames(q)
     L = K.link_frames(q)
     assert np.abs(F[:, 1:] - L[:, :7]).max() < 1e-12
     assert np.allclose(F[:, 0], np.eye(4))
@@ -126,7 +148,7 @@ def test_frames_match_pybullet_including_the_gripper(scene):
     index = {n: i for i, n in enumerate(bp.FRAMES)}
     for q in np.random.default_rng(1).uniform(-math.pi, math.pi, (30, 6)):
         robot.set_joints(q)
-        F = bp.frames(q)[0]
+        F = _frames(q)[0]
         for (frame, pose, _, _), link in zip(shapes, robot.collision_model.link_list):
             if link == -1:
                 continue
@@ -141,7 +163,7 @@ def test_spheres_enclose_each_links_hull_with_margin(scene):
     rng = np.random.default_rng(2)
     for q in rng.uniform(-math.pi, math.pi, (20, 6)):
         scene.robot.set_joints(q)
-        centres = b.sphere_centres(q)[0]
+        centres = _sphere_centres(b, q)[0]
         for k, v in enumerate(_world_vertices(scene)):
             w = rng.dirichlet(np.full(len(v), 0.05), 300)  # convex combinations: inside the hull
             points = np.concatenate([v, w @ v])
@@ -170,7 +192,7 @@ def test_support_tables_bound_the_hulls(scene):
     hulls = {f: np.concatenate([s.carried_vertices() for s in shapes if bp.FRAMES.index(s.frame) == f]) for f in range(8)}
     assert set(b._tables) == {2, 3, 4} and set(b._wrist_bottoms) == {5, 6, 7}
     for q in np.random.default_rng(4).uniform(-math.pi, math.pi, (300, 6)):
-        F = bp.frames(q)[0]
+        F = _frames(q)[0]
         lows = b._lowest(q.tolist(), b._frames(q.tolist())[0])
         for f, low in lows.items():
             assert low <= (hulls[f] @ F[f][:3, :3].T + F[f][:3, 3])[:, 2].min() + 1e-6

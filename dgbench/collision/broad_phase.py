@@ -371,21 +371,6 @@ def _chain(q, cos, sin) -> list:
     ]  # fmt: skip
 
 
-def frames(q) -> np.ndarray:
-    """(N, 8, 4, 4) poses of :data:`FRAMES` in the base frame for q of shape (N, 6).
-
-    Equal to :func:`dgbench.kinematics.link_frames` (to rounding), in closed form.
-    """
-    q = np.asarray(q, dtype=float).reshape(-1, 6)
-    n = len(q)
-    S = np.moveaxis(np.array(_chain(q.T, np.cos, np.sin)).reshape(7, 3, 4, n), -1, 0)
-    out = np.zeros((n, 8, 4, 4))
-    out[:, 0] = np.eye(4)
-    out[:, 1:, :3] = np.einsum("nij,nfjk->nfik", _rz(q[:, 0]), S)
-    out[:, 1:, 3, 3] = 1.0
-    return out
-
-
 def _rz(q1: np.ndarray) -> np.ndarray:
     """(N, 3, 3) rotations about z."""
     c, s = np.cos(q1), np.sin(q1)
@@ -498,8 +483,9 @@ class BroadPhase:
     ``shapes``: per link of the robot's collision model (in its ``link_list`` order) the
     link's geometry; ``self_a``/``self_b``: positions of the self-collision pairs;
     ``obstacle_links``/``ground_links``: the positions tested against obstacles and the
-    ground (the same links). :meth:`check` decides one configuration, :meth:`check_many`
-    several at once.
+    ground (the same links). :meth:`check` decides one configuration (the numpy path, which
+    also gives the residual of an undecided one); the ``classify*`` methods are the compiled
+    kernel's.
     """
 
     def __init__(
@@ -674,14 +660,6 @@ class BroadPhase:
         F = np.array(_stack(q, math.cos, math.sin)).reshape(25, 4)
         return F, (F @ self._centre_h).take(self._pick)
 
-    def sphere_centres(self, q) -> np.ndarray:
-        """World centres (N, S, 3) of the spheres for configurations q (N, 6)."""
-        out = []
-        for row in np.asarray(q, dtype=float).reshape(-1, 6).tolist():
-            c, s = math.cos(row[0]), math.sin(row[0])
-            out.append(self._frames(row)[1][:3].T @ np.array(((c, s, 0.0), (-s, c, 0.0), (0.0, 0.0, 1.0))))
-        return np.array(out)
-
     @staticmethod
     def _to_world(q1: float) -> np.ndarray:
         """(4, 4): homogeneous S coordinates -> world coordinates."""
@@ -821,22 +799,6 @@ class BroadPhase:
         near_obstacle = self._near_obstacles(self._obs_h @ self._to_world(q[0]), W)
         return self._decide(q, F, W, near_obstacle, None, obstacle_test)
 
-    def check_many(self, qs) -> list[bool | Residual]:
-        """:meth:`check` for the rows of qs (N, 6), the sphere tests of all at once."""
-        qs = np.asarray(qs, dtype=float).reshape(-1, 6)
-        n = len(qs)
-        if not n:
-            return []
-        F = np.moveaxis(np.array(_stack(qs.T, np.cos, np.sin)).reshape(25, 4, n), -1, 0)  # (N, 25, 4)
-        W = (F @ self._centre_h).reshape(n, -1).take(self._pick, axis=1)  # (N, 4, S)
-        c, s = np.cos(qs[:, 0]), np.sin(qs[:, 0])
-        to_world = np.zeros((n, 4, 4))
-        to_world[:, 0, 0], to_world[:, 0, 1], to_world[:, 1, 0], to_world[:, 1, 1] = c, -s, s, c
-        to_world[:, 2, 2] = to_world[:, 3, 3] = 1.0
-        near_obstacle = self._near_obstacles(self._obs_h @ to_world, W)
-        near_self = self._near_self(W)
-        rows = qs.tolist()
-        return [self._decide(rows[i], F[i], W[i], near_obstacle[i], near_self[i], None) for i in range(n)]
 
 
 __all__ = [
@@ -849,5 +811,4 @@ __all__ = [
     "LinkShape",
     "Residual",
     "enclosing_spheres",
-    "frames",
 ]
