@@ -29,18 +29,26 @@ HERE=$(pwd)
 mkdir -p "$HERE/.campaign" && ln -sfn "$HERE/agents" "$HERE/.campaign/dgbench_agents"
 export PYTHONPATH="$HERE/.campaign:$HERE"
 dg() { python -m dgbench.cli "$@"; }
+# Tuning and sweep outputs land in main through links, so that the files they write record
+# paths relative to the repository (results/tuning/...), not this machine's folders.
+# (The worktree's checked-out copy of those folders is replaced by the link; nothing is
+# committed from a worktree.)
+for d in tuning sweeps; do
+  mkdir -p "$MAIN/results/$d"
+  if [ ! -L "$HERE/results/$d" ]; then rm -rf "$HERE/results/$d"; ln -s "$MAIN/results/$d" "$HERE/results/$d"; fi
+done
 
 step_grid() {
-  dg tune grid --setup blocks_3_6 --values 8 --trials 200 --workers "$W" --out "$MAIN/results/tuning/grid/blocks_3_6" \
+  dg tune grid --setup blocks_3_6 --values 8 --trials 200 --workers "$W" --out results/tuning/grid/blocks_3_6 \
     --tuned "$MAIN/dgbench/data/tuned/grid_search.json"
 }
 step_refine() {
   dg tune grid --setup blocks_3_6 --values 8 --trials 200 --refine --workers "$W" \
-    --out "$MAIN/results/tuning/grid/blocks_3_6" --tuned "$MAIN/dgbench/data/tuned/grid_search.json"
+    --out results/tuning/grid/blocks_3_6 --tuned "$MAIN/dgbench/data/tuned/grid_search.json"
 }
 step_bo() {
   dg tune bo --setup blocks_3_6 --iterations 100 --trials 200 --seed 0 --workers "$W" \
-    --out "$MAIN/results/tuning/bo/blocks_3_6" --tuned "$MAIN/dgbench/data/tuned/bo.json"
+    --out results/tuning/bo/blocks_3_6 --tuned "$MAIN/dgbench/data/tuned/bo.json"
 }
 step_table() {
   for a in grid_search random bo online_reachability online_ik; do
@@ -51,11 +59,11 @@ step_table() {
 }
 step_obstacles() {
   dg sweep obstacles --agent grid_search --agent random --trials 500 --workers "$W" \
-    --out "$MAIN/results/sweeps/obstacles" --figure "$MAIN/docs/obstacles.png"
+    --out results/sweeps/obstacles --figure "$MAIN/docs/obstacles.png"
 }
 step_fig5() {
   for s in blocks_3_6 cluttered_household; do
-    dg sweep fig5 --setup "$s" --trials 300 --workers "$W" --out "$MAIN/results/sweeps/fig5" \
+    dg sweep fig5 --setup "$s" --trials 300 --workers "$W" --out results/sweeps/fig5 \
       --figure "$MAIN/docs/fig5_$s.png" --with "$MAIN/results"
   done
 }
