@@ -24,6 +24,9 @@ set -euo pipefail
 MAIN=${MAIN:?set MAIN to the main checkout (outputs go there)}
 W=${WORKERS:-2}
 HERE=$(pwd)
+if [ "$(realpath "$HERE")" = "$(realpath "$MAIN")" ]; then
+  echo "run this from a git worktree of a fixed commit, not from MAIN itself (see the header)" >&2; exit 2
+fi
 # This worktree's code, not the editable install's: dgbench, and the built-in agents under
 # their installed name (agents/ installs as dgbench_agents).
 mkdir -p "$HERE/.campaign" && ln -sfn "$HERE/agents" "$HERE/.campaign/dgbench_agents"
