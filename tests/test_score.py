@@ -353,3 +353,12 @@ def test_the_leaderboard_carries_the_paired_comparisons_when_asked(tmp_path):
     assert out.exit_code == 0, out.output
     text = board.read_text()
     assert "## Paired comparisons against `grid_search`" in text and "| `random` | 4 |" in text
+
+
+def test_the_leaderboard_says_which_suite_each_setup_was_scored_on():
+    from dgbench.results.score import _frozen_checksum, _suite_text
+
+    frozen = _frozen_checksum("blocks_3_6")
+    assert "the frozen public suite" in _suite_text("blocks_3_6", [f"suite-{frozen}.cost-x.dgbench-0.3.0"])
+    assert "another suite" in _suite_text("blocks_3_6", ["suite-0123456789ab.cost-x.dgbench-0.3.0"])
+    assert _suite_text("blocks_3_6", ["v1"]) == ""

@@ -176,6 +176,26 @@ def _load_run(path: Path) -> Run:
     return Run(path, setup, agent, version, clock, table, meta)
 
 
+def _frozen_checksum(setup: str) -> str | None:
+    """The first 12 hex digits of the frozen public suite's checksum, None for an unknown setup."""
+    from ..scenario.setups import SETUPS
+    from ..scenario.suites import setup_path
+
+    if setup not in SETUPS or not setup_path(setup).exists():
+        return None
+    return str(json.loads(setup_path(setup).read_text())["checksum"])[:12]
+
+
+def _suite_text(setup: str, versions: list[str]) -> str:
+    """Which suite a setup's scores come from: the frozen public one, or another (a private seed)."""
+    found = sorted({v.split(".")[0].removeprefix("suite-") for v in versions if v.startswith("suite-")})
+    if not found:
+        return ""
+    frozen = _frozen_checksum(setup)
+    which = "the frozen public suite" if found == [frozen] else "another suite than the public one (a private seed?)"
+    return f"`{setup}` {which} (`{', '.join(found)}`)"
+
+
 def _suite_size(setup: str) -> int | None:
     """Trials in the frozen suite of `setup`, None when it is not one of dgbench's."""
     from ..scenario.setups import SETUPS
@@ -454,6 +474,9 @@ def _versions(scores: pa.Table) -> list[str]:
             if vs:
                 out.append(f"- `{s}`: `{vs[0]}`")
         out.append("")
+    suites = [_suite_text(s, sorted({r["benchmark_version"] or "" for r in rows if r["setup"] == s}))
+              for s in _setups_in_order(r["setup"] for r in rows)]
+    out += ["Suites: " + "; ".join(t for t in suites if t) + "."] if any(suites) else []
     if len(clocks) == 1:
         out.append(f"Clock: `{clocks[0]}`.")
     else:
