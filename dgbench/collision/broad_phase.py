@@ -47,7 +47,7 @@ Certificates, per configuration (link frames from numpy forward kinematics):
   ground makes the configuration certainly invalid (robot.py's test is this arithmetic).
 - obstacles: a (link, obstacle) pair is free when every sphere of the link is farther than
   its radius from the obstacle's box (exact sphere-box distance; the box of a cylinder or a
-  trapezoid prism is its bounding box), from the :class:`~dgbench.obstacle.Obstacle`
+  trapezoid prism is its bounding box), from the :class:`~dgbench.scenario.obstacle.Obstacle`
   geometry. (Exact cylinder and prism distances, or boxes aligned with a prism's slanted
   sides, certified no more checks of the frozen scenes and cost 20 us a check.)
 - self: a self-collision pair is free when its plane (if it has one) or its spheres (every
