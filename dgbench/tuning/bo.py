@@ -396,7 +396,7 @@ def command(spec: BOSpec, out_dir: str | os.PathLike) -> str:
 
 
 def to_tuned(spec: BOSpec, result: BOResult, out_dir: str | os.PathLike):
-    """The tuned-file record of a finished optimisation (`dgbench.tuning.tuned`)."""
+    """The tuned-file record of a finished optimisation (`dgbench.agent.tuned`)."""
     from .. import __version__
     from ..agent.tuned import Objective, Protocol, Tuned, shown_path
 

@@ -393,7 +393,7 @@ def protocol(spec: GridSpec):
 
 
 def to_tuned(spec: GridSpec, result: GridResult, out_dir: str | os.PathLike):
-    """The tuned-file record of a finished grid (`dgbench.tuning.tuned`)."""
+    """The tuned-file record of a finished grid (`dgbench.agent.tuned`)."""
     from .. import __version__
     from ..agent.tuned import Objective, Tuned, shown_path
 
