@@ -35,3 +35,15 @@ class GridSearchAgent(Agent):
 
     def act(self, obs: Observation) -> MetaParams:
         return self._params
+
+    @classmethod
+    def reads(cls) -> str:
+        from dgbench.agent.tuned import TunedFileError, default_path, read
+
+        path = default_path(cls.method)
+        try:
+            t = read(path, cls.method)
+        except TunedFileError:
+            return f"dgbench/data/tuned/{path.name} (missing or unreadable)"
+        return (f"dgbench/data/tuned/{path.name}: T_L = {t.look_ahead:g} s, T_T = {t.time_budget:g} s "
+                f"(dgbench {t.dgbench_version})")

@@ -91,6 +91,14 @@ class MetaControllerAgent(Agent):
         return MetaParams(float(a[0]), float(a[1]))
 
 
+def _reads(cls) -> str:
+    path = default_checkpoint(cls.variant)
+    return f"dgbench/data/mc/{path.name}" + ("" if path.exists() else " (not shipped yet)")
+
+
+MetaControllerAgent.reads = classmethod(_reads)
+
+
 class MCTAgent(MetaControllerAgent):
     """MC(T): the time budget learned, the look-ahead fixed."""
 

@@ -68,6 +68,12 @@ class OnlineIKAgent(Agent):
         self.centres = segment_centres(segments)
         self.time_budget = grid_time_budget(time_budget, tuned, allow_stale)
 
+    @classmethod
+    def reads(cls) -> str:
+        from dgbench_agents.grid_search import GridSearchAgent
+
+        return f"the time budget of {GridSearchAgent.reads()}"
+
     def act(self, obs: Observation) -> MetaParams:
         found = ik_candidates(obs.tools, self.centres, all_of_them=False)
         return MetaParams(found[0] if found else self.centres[0], self.time_budget)

@@ -62,6 +62,12 @@ class OnlineReachabilityAgent(Agent):
             raise ValueError(f"reach_budget={self.reach_budget!r}: expected seconds in (0, {TIME_BUDGET_RANGE[1]:g}] "
                              "(R divides by it)")
 
+    @classmethod
+    def reads(cls) -> str:
+        from dgbench_agents.grid_search import GridSearchAgent
+
+        return f"the time budget of {GridSearchAgent.reads()}"
+
     def act(self, obs: Observation) -> MetaParams:
         candidates = ik_candidates(obs.tools, self.centres, all_of_them=True)  # farthest first
         if not candidates:

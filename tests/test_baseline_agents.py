@@ -187,3 +187,15 @@ def test_online_reachability_runs_a_real_episode_and_its_planning_attempts_are_c
     pipeline_planning = sum(x.plan_time for x in r.iterations)
     assert r.trial.t_motion_planning > pipeline_planning  # the reachability attempts were charged on top
     assert r.trial.t_prediction > 2 * r.trial.iterations * cost.predictor_call  # and their predictions
+
+
+def test_list_agents_says_what_each_agent_reads_by_default():
+    from dgbench_agents.grid_search import GridSearchAgent
+    from dgbench_agents.mc import MCTLAgent
+    from dgbench_agents.online_ik import OnlineIKAgent
+    from dgbench_agents.random_agent import RandomAgent
+
+    assert GridSearchAgent.reads().startswith("dgbench/data/tuned/grid_search.json")
+    assert "grid_search.json" in OnlineIKAgent.reads()
+    assert MCTLAgent.reads().startswith("dgbench/data/mc/tl.zip")
+    assert RandomAgent.reads() == ""

@@ -32,3 +32,9 @@ class Agent(ABC):
 
     def close(self) -> None:
         """Releases resources (models, processes) after the last episode."""
+
+    @classmethod
+    def reads(cls) -> str:
+        """What the agent loads by default (a tuned file, a checkpoint) and whether it is there,
+        for ``dgbench list-agents``; "" when it loads nothing."""
+        return ""

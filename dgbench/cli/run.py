@@ -65,16 +65,20 @@ def _calibrate_reference(setup: str) -> None:
 @main.command("list-agents")
 def list_agents_cmd() -> None:
     """Every registered agent (built-ins and installed plugins), with where it comes from."""
+    from rich.markup import escape
+
     from ..plugins import agent_parameters, list_agents
 
     table = Table(title="dgbench agents (entry-point group dgbench.agents; or --agent path/to/file.py:Class)")
-    for col in ("agent", "parameters", "from"):
+    for col in ("agent", "parameters", "reads by default", "from"):
         table.add_column(col)
     for a in list_agents():
         if a.cls is None:
-            table.add_row(a.name, "", f"[red]cannot load: {a.error}[/]")
+            table.add_row(a.name, "", "", f"[red]cannot load: {escape(str(a.error))}[/]")
         else:
-            table.add_row(a.name, ", ".join(str(p) for p in agent_parameters(a.cls)) or "-", a.origin)
+            reads = getattr(a.cls, "reads", None)
+            table.add_row(a.name, ", ".join(str(p) for p in agent_parameters(a.cls)) or "-",
+                          escape(reads() if callable(reads) else ""), a.origin)
     console.print(table)
 
 
