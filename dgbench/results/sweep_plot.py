@@ -22,6 +22,19 @@ def _plt():
     return plt
 
 
+def _save(fig, version: str, out_png: str | Path) -> Path:
+    """The figure with its benchmark version in a corner, written as a PNG (folders made)."""
+    import matplotlib.pyplot as plt
+
+    fig.text(0.01, 0.005, version, fontsize=6, color="grey")
+    fig.tight_layout()
+    out = Path(out_png)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
 def _name(agent: str) -> str:
     return PAPER_NAMES.get(agent, agent)
 
@@ -62,13 +75,7 @@ def draw_obstacles(scores: pa.Table, out_png: str | Path, training: tuple[int, i
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower left")
     ax.set_title("Success rate with the number of obstacles (95 % Wilson intervals)", fontsize=10)
-    fig.text(0.01, 0.005, rows[0]["benchmark_version"], fontsize=6, color="grey")
-    fig.tight_layout()
-    out = Path(out_png)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return _save(fig, rows[0]["benchmark_version"], out_png)
 
 
 def draw_fig5(scores: pa.Table, setup: str, centre: tuple[float, float], out_png: str | Path,
@@ -120,10 +127,4 @@ def draw_fig5(scores: pa.Table, setup: str, centre: tuple[float, float], out_png
     n = sorted({r["n_trials"] for r in rows})
     fig.suptitle(f"{SETUP_TITLES.get(setup, setup)}: fixed meta-parameters around the tuned pair "
                  f"({'/'.join(map(str, n))} trials per point; 95 % intervals; grasping time over successes)", fontsize=9)
-    fig.text(0.01, 0.005, rows[0]["benchmark_version"] if rows else "", fontsize=6, color="grey")
-    fig.tight_layout()
-    out = Path(out_png)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return _save(fig, rows[0]["benchmark_version"] if rows else "", out_png)
