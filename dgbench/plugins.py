@@ -328,6 +328,39 @@ def identity(cls: type) -> str:
     return f"{cls.__module__}.{cls.__qualname__} sha256:{hashlib.sha256(source).hexdigest()[:12]}"
 
 
+def static_identity(spec: str) -> str:
+    """`identity` of the agent ``spec`` names, found without importing its module (so without
+    running its code): what a driver records when the agent itself loads only in its confined
+    process. "" when the module's file cannot be found that way."""
+    import hashlib
+    from importlib.machinery import PathFinder
+
+    if ":" in spec:
+        file_text, _, attr = spec.rpartition(":")
+        path = Path(file_text).expanduser().resolve()
+        module = "_dgbench_agent_file_" + hashlib.sha256(str(path).encode()).hexdigest()[:16]
+        origin = path if path.is_file() else None
+    else:
+        eps = _entry_points().get(spec, [])
+        if len(eps) != 1:
+            return ""
+        module, _, attr = eps[0].value.partition(":")
+        parts, found = module.split("."), None
+        try:
+            found = importlib.util.find_spec(parts[0])  # a top-level name: nothing is executed
+            for i in range(1, len(parts)):
+                if found is None or found.submodule_search_locations is None:
+                    found = None
+                    break
+                found = PathFinder.find_spec(".".join(parts[: i + 1]), list(found.submodule_search_locations))
+        except (ImportError, ValueError):
+            found = None
+        origin = Path(found.origin) if found is not None and found.origin and Path(found.origin).is_file() else None
+    if origin is None:
+        return ""
+    return f"{module}.{attr.strip()} sha256:{hashlib.sha256(origin.read_bytes()).hexdigest()[:12]}"
+
+
 def prepare_agent(spec: str, params: Mapping[str, object] | None = None, check: bool = True) -> AgentSpec:
     """Resolves and converts once, up front; with ``check`` also builds (and closes) one instance,
     so that bad parameters fail before a run starts rather than in every worker."""

@@ -113,7 +113,7 @@ class _Recorder:
             x += 24 + 7 * len(name)
 
 
-def _replay_child(w, trial_id: int, out: str, options: ReplayOptions):
+def _replay_child(w, trial_id: int, agent, out: str, options: ReplayOptions):
     """In the forked child: the runner's episode with the recorder watching; writes the GIF."""
     from dataclasses import replace
 
@@ -125,7 +125,7 @@ def _replay_child(w, trial_id: int, out: str, options: ReplayOptions):
     w.prebuilt = replace(w.prebuilt, world=WorldBase.build(detailed_visuals=True))
     title = f"{w.spec.agent_label} on {w.spec.setup}, trial {trial_id}"
     recorder = _Recorder(title, options)
-    result = _episode_in_child(w, trial_id, recorder)
+    result = _episode_in_child(w, trial_id, agent, recorder)
     row = result.row
     ending = row.outcome.replace("_", " ") + f"  at  {row.grasp_time if row.success else row.episode_time:.2f} s"
     if recorder.frames:  # the world is closed by now: the outcome goes onto the last picture

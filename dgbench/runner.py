@@ -25,12 +25,16 @@ from dataclasses import dataclass, replace
 from typing import Protocol
 
 from . import __version__
+from .isolation.host import AgentProcess, Limits
 from .numerics import fingerprint
 from .plugins import AgentSpec
 from .results.store import ITERATION_POLICIES, IterationRow, ResultStore, RunMeta, TrialRow, keeps_iterations
 
 BATCH_SECONDS = 2.0  # flush finished trials to disk at least this often
 BATCH_TRIALS = 25
+# "sandbox": each worker's agent runs in a confined process of its own (dgbench.isolation), the
+# default; "none": in the episode's process, for debugging and training (no limits, no isolation).
+AGENT_PROCESSES = ("sandbox", "none")
 
 
 @dataclass(frozen=True)
@@ -48,10 +52,14 @@ class RunSpec:
     benchmark_version: str = ""  # suite checksum + cost profile + dgbench: filled in by `resolved`
     numerics: str = ""  # the driver's numerics.fingerprint(); a worker with other numerics refuses to start
     trial_timeout: float = 1800.0  # s of wall clock per trial before its episode is killed (an error row); not in the rows
+    agent_process: str = "sandbox"  # AGENT_PROCESSES: the agent in a confined process of its own, or in the episode's
+    limits: Limits = Limits()  # what a sandboxed agent may use (isolation.host.Limits); not in the rows
 
     def __post_init__(self):
         if self.iterations not in ITERATION_POLICIES:
             raise ValueError(f"iterations={self.iterations!r}: one of {', '.join(ITERATION_POLICIES)}")
+        if self.agent_process not in AGENT_PROCESSES:
+            raise ValueError(f"agent_process={self.agent_process!r}: one of {', '.join(AGENT_PROCESSES)}")
 
     @property
     def agent_label(self) -> str:
@@ -102,7 +110,9 @@ class _Worker:
         self.scenario = load_setup(spec.setup, spec.scenarios_dir)
         self.grasps = load_grasps()
         self.config = EpisodeConfig(clock=spec.clock, cost=profile(spec.cost), benchmark_version=spec.benchmark_version)
-        self.agent = spec.agent.build()
+        # The agent is built where it runs: here, or (the default) only in its confined process.
+        self.agent = spec.agent.build() if spec.agent_process == "none" else None
+        self.host = AgentProcess(spec.agent, spec.limits) if spec.agent_process == "sandbox" else None
         from .collision.planning_scene import warm_up
         from .sim.assets import robot_urdf
         from .sim.robot import Robot  # noqa: F401  (warm the URDF cache before forking)
@@ -138,14 +148,14 @@ def _init(spec: RunSpec) -> None:
         _INIT_ERROR = f"{type(e).__name__}: {e}"
 
 
-def _episode_in_child(w: _Worker, trial_id: int, observer=None) -> TrialOutput:
+def _episode_in_child(w: _Worker, trial_id: int, agent, observer=None) -> TrialOutput:
     from .pipeline.episode import run_episode
     from .pipeline.motion_planner import seed_ompl
     from .seeding import derive_seed
 
     trial = w.scenario.trials[trial_id]
     seed_ompl(derive_seed(trial.seed, "planner"))
-    result = run_episode(w.spec.setup, trial, w.agent, w.spec.agent_label, w.grasps[trial.object], w.config,
+    result = run_episode(w.spec.setup, trial, agent, w.spec.agent_label, w.grasps[trial.object], w.config,
                          prebuilt=w.prebuilt, observer=observer)
     return TrialOutput(trial_id, result.trial, result.iterations)
 
@@ -181,19 +191,35 @@ def run_trial(trial_id: int) -> TrialOutput:
 
 
 def _forked(episode: Callable[..., TrialOutput], trial_id: int, *args) -> TrialOutput:
-    """In a worker: ``episode(worker, trial_id, *args)`` in a forked child, its result read back
-    through a pipe (an error row if the child raised or died)."""
+    """In a worker: ``episode(worker, trial_id, agent, *args)`` in a forked child, its result read
+    back through a pipe (an error row if the child raised or died). ``agent`` is the worker's own
+    (``--agent-process none``) or a child of its agent process opened for this episode."""
     if _INIT_ERROR is not None:
         raise WorkerStartError(f"a worker could not start: {_INIT_ERROR}")
     w = _WORKER
     assert w is not None, "run_trial outside a worker"
+    if w.host is None:
+        agent = w.agent
+    else:
+        try:
+            agent = w.host.episode()
+        except Exception as e:  # noqa: BLE001  (its process would not open an episode: this trial's error)
+            return _error_output(w, trial_id, f"agent '{w.spec.agent_label}': its process could not open an episode: {e}")
+    try:
+        return _fork_episode(w, episode, trial_id, agent, *args)
+    finally:
+        if w.host is not None:
+            agent.finish()  # the episode's agent child, and anything it started in its group
+
+
+def _fork_episode(w: _Worker, episode: Callable[..., TrialOutput], trial_id: int, agent, *args) -> TrialOutput:
     r, wfd = os.pipe()
     pid = os.fork()
     if pid == 0:  # child
         _die_with_parent()
         os.close(r)
         try:
-            out = episode(w, trial_id, *args)
+            out = episode(w, trial_id, agent, *args)
         except BaseException as e:  # a pipeline bug: record it against the trial, loudly
             tb = traceback.format_exc(limit=6)
             out = _error_output(w, trial_id, f"pipeline error {type(e).__name__}: {e}\n{tb}")
@@ -202,6 +228,8 @@ def _forked(episode: Callable[..., TrialOutput], trial_id: int, *args) -> TrialO
             f.write(data)
         os._exit(0)
     os.close(wfd)
+    if w.host is not None:
+        agent.detach()  # the episode holds its own copy of the socket
     data = _read_until(r, time.monotonic() + w.spec.trial_timeout)
     if data is None:  # still running at the limit: an agent that hangs, most likely
         os.kill(pid, signal.SIGKILL)

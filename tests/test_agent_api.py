@@ -65,7 +65,7 @@ def make_state(iteration: int, rng: np.random.Generator, n_obstacles: int = 3) -
 
 
 def info(seed: int = 7) -> EpisodeInfo:
-    return EpisodeInfo(setup="3-6_random_blocks", trial_id=3, seed=seed, object="mustard_bottle")
+    return EpisodeInfo(setup="3-6_random_blocks", seed=seed, object="mustard_bottle")
 
 
 # --- observation -----------------------------------------------------------------------------

@@ -179,7 +179,8 @@ def test_a_worker_killed_mid_trial_is_replaced_and_its_trial_rerun(reference, tm
     agent_file = tmp_path / "killer.py"
     agent_file.write_text(KILLER)
     params = {**FIXED, "marker": str(tmp_path / "killed")}
-    killer = spec(f"{agent_file}:KillsItsWorkerOnce", params)
+    # In the episode's process (as a crash inside PyBullet would be): a sandboxed agent cannot signal its worker.
+    killer = replace(spec(f"{agent_file}:KillsItsWorkerOnce", params), agent_process="none")
     run(killer, N, str(tmp_path / "out"), LocalPool(1))
     trials, iterations = rows(tmp_path / "out", killer.agent_label)
     strip = lambda rs: [{k: v for k, v in r.items() if k != "agent"} for r in rs]  # noqa: E731
@@ -192,7 +193,7 @@ def test_a_trial_that_keeps_killing_its_worker_is_stored_as_an_error(tmp_path):
     agent_file = tmp_path / "killer.py"
     agent_file.write_text(KILLER)
     params = {**FIXED, "marker": str(tmp_path / "killed"), "times": 99}
-    killer = spec(f"{agent_file}:KillsItsWorkerOnce", params)
+    killer = replace(spec(f"{agent_file}:KillsItsWorkerOnce", params), agent_process="none")
     run(killer, 1, str(tmp_path / "out"), LocalPool(1, retries=2))  # the default is 3
     trials, _ = rows(tmp_path / "out", killer.agent_label)
     assert [t["outcome"] for t in trials] == ["error"]

@@ -362,3 +362,26 @@ def test_the_leaderboard_says_which_suite_each_setup_was_scored_on():
     assert "the frozen public suite" in _suite_text("blocks_3_6", [f"suite-{frozen}.cost-x.dgbench-0.3.0"])
     assert "another suite" in _suite_text("blocks_3_6", ["suite-0123456789ab.cost-x.dgbench-0.3.0"])
     assert _suite_text("blocks_3_6", ["v1"]) == ""
+
+
+def test_a_corrupted_part_gets_one_line_naming_it_from_run_and_score(tmp_path):
+    from click.testing import CliRunner
+    from fake_runs import _trial
+
+    from dgbench.cli import main
+    from dgbench.plugins import prepare_agent
+    from dgbench.results.store import ResultStore, RunMeta
+    from dgbench.runner import RunSpec, resolved
+
+    version = resolved(RunSpec("blocks_3_6", prepare_agent("random"))).benchmark_version
+    s = ResultStore(tmp_path, "blocks_3_6", "random", RunMeta("blocks_3_6", "random", version, "virtual", "random", 5))
+    s.write_meta()
+    s.append([_trial(0, "random")])
+    part = next(s.parts_dir.glob("*.trials.parquet"))
+    part.write_bytes(part.read_bytes()[:40])  # a torn or damaged file
+    out = CliRunner().invoke(main, ["score", "--results", str(tmp_path), "--no-plot"])
+    assert out.exit_code != 0 and part.name in out.output and "Traceback" not in out.output, out.output
+    out = CliRunner().invoke(main, ["run", "--agent", "random", "--setup", "blocks_3_6", "--trials", "1", "--out", str(tmp_path),
+                                    "--agent-process", "none"])
+    assert out.exit_code != 0 and part.name in out.output and "Move that file away" in out.output, out.output
+    assert out.exception is None or isinstance(out.exception, SystemExit), out.exception

@@ -20,15 +20,17 @@ class GraspSearch:
 
 @dataclass(frozen=True)
 class EpisodeInfo:
-    """Given to `Agent.reset`. No ground truth: no trajectory, no obstacle list, no robot start.
+    """Given to `Agent.reset`. No ground truth: no trajectory, no obstacle list, no robot start,
+    and no trial id (an agent is not told which frozen trial it is in).
 
     ``seed`` is for the agent's own randomness (derived from the trial and the purpose
     "agent"), so an agent that draws from ``numpy.random.default_rng(info.seed)`` is
-    deterministic per trial, whatever the worker.
+    deterministic per trial, whatever the worker. It is a function of the trial's seed, as is
+    everything the robot perceives: on a public suite a determined agent can still work out
+    the trial from them; official scores come from a hidden suite (``dgbench make-scenarios``).
     """
 
     setup: str
-    trial_id: int
     seed: int
     object: str
     grasp_search: GraspSearch = GraspSearch()

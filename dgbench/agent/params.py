@@ -62,8 +62,18 @@ class MetaParams:
 _RANGES = (("look_ahead", LOOK_AHEAD_RANGE), ("time_budget", TIME_BUDGET_RANGE))
 
 
+@dataclass(frozen=True)
+class RejectedAction:
+    """What ``act`` returned, already refused by this rule where the agent ran (its own process,
+    `dgbench.isolation`): `sanitize` raises the same error as it would have in-process."""
+
+    message: str
+
+
 def sanitize(params: object, agent_name: str) -> tuple[MetaParams, bool]:
     """Applies the module's rule to what ``act`` returned: (usable MetaParams of floats, clipped?)."""
+    if isinstance(params, RejectedAction):
+        raise AgentError(agent_name, params.message)
     if not isinstance(params, MetaParams):
         raise AgentError(
             agent_name, f"act() returned {type(params).__module__}.{type(params).__qualname__}, expected MetaParams"

@@ -11,6 +11,7 @@ import click
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
+from ..isolation.host import Limits
 from ..pipeline.clock import DEFAULT_PROFILE, PROFILES
 from ..scenario.format import ScenarioError
 from ..scenario.setups import SETUPS
@@ -124,18 +125,37 @@ def _warn_numerics() -> None:
 @click.option("--trial-timeout", type=click.FloatRange(min=1), default=1800.0, show_default=True,
               help="Wall-clock seconds a trial may take before its episode is killed and stored as an error "
                    "(an agent that hangs); never part of the rows otherwise.")
-def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenarios, iterations, trial_timeout) -> None:
+@click.option("--agent-process", type=click.Choice(["sandbox", "none"]), default="sandbox", show_default=True,
+              help="sandbox: the agent runs in a confined process of its own (memory, CPU, writes and signals limited; "
+                   "see docs/sandbox.md); none: in the episode's process (debugging; no limits). Rows are the same.")
+@click.option("--decision-timeout", type=click.FloatRange(min=0.1), default=Limits.decision_timeout, show_default=True,
+              help="Wall-clock seconds a sandboxed agent may take to answer reset() or act() before its trial ends in an error.")
+@click.option("--agent-memory", type=click.FloatRange(min=0.25), default=Limits.memory_gib, show_default=True,
+              help="GiB of address space of a sandboxed agent's process.")
+@click.option("--agent-allowance", type=click.FloatRange(min=0.001), default=Limits.allowance_per_decision, show_default=True,
+              help="Seconds per decision (CPU, or wall time to answer) a sandboxed agent may use on average over an "
+                   f"episode, plus {Limits.allowance_start:g} s, past which its trial ends in an error: the virtual clock "
+                   "charges a decision a constant, so an agent's own computation is limited instead.")
+def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenarios, iterations, trial_timeout,
+        agent_process, decision_timeout, agent_memory, agent_allowance) -> None:
     """Runs an agent on a setup's frozen trials; resumes where a previous run stopped."""
 
     from ..agent import AgentError
+    from ..isolation.host import prepare
+    from ..isolation.wire import WireError
     from ..plugins import parse_param_args, prepare_agent
+    from ..results.store import ResultsError
     from ..runner import LocalPool, RunSpec
     from ..runner import run as run_trials
     from ..scenario.suites import load_setup
 
+    limits = Limits(decision_timeout=decision_timeout, memory_gib=agent_memory, allowance_per_decision=agent_allowance)
     try:
-        spec = prepare_agent(agent_spec, parse_param_args(params))
-    except (AgentError, ValueError) as e:
+        if agent_process == "sandbox":  # not even this process runs the agent's code
+            spec = prepare(agent_spec, parse_param_args(params), limits)
+        else:
+            spec = prepare_agent(agent_spec, parse_param_args(params))
+    except (AgentError, ValueError, WireError) as e:
         _fail(str(e))
     try:
         suite = load_setup(setup, scenarios)
@@ -146,9 +166,9 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
         err_console.print(f"[yellow]note:[/] {setup} has {n:,} trials: running all {n:,}, not {trials:,}")
     workers = workers or os.cpu_count() or 1
     rs = RunSpec(setup, spec, clock, str(scenarios) if scenarios else None, cost=cost, iterations=iterations,
-                 trial_timeout=trial_timeout)
+                 trial_timeout=trial_timeout, agent_process=agent_process, limits=limits)
     console.print(f"[bold]{spec.label}[/] on [bold]{setup}[/]: {n} trials, {workers} workers, {clock} clock, "
-                  f"{cost} cost profile, iterations {iterations} ({spec.origin})")
+                  f"{cost} cost profile, iterations {iterations}, agent process {agent_process} ({spec.origin})")
     problem = _unwritable(out_dir)
     if problem:
         _fail(problem)
@@ -171,6 +191,8 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
                   "free the space or fix the folder and run the same command to carry on")
         except RuntimeError as e:  # WorkerStartError, or results of another benchmark version
             _fail(str(e))
+        except ResultsError as e:  # a stored file that cannot be read (a corrupted part, a damaged table)
+            _fail(f"{str(e).rstrip('.')}. Move that file away and run the same command: the trials it held run again, nothing else is lost")
     from ..results.store import read_trials
 
     table = read_trials(store.trials_path)

@@ -160,7 +160,7 @@ class Episode:
     @property
     def info(self) -> EpisodeInfo:
         """What the agent's ``reset`` is told (no ground truth)."""
-        return EpisodeInfo(self.setup, self.trial.trial_id, derive_seed(self.trial.seed, "agent"), self.trial.object,
+        return EpisodeInfo(self.setup, derive_seed(self.trial.seed, "agent"), self.trial.object,
                            GraspSearch(len(self.grasps), True, tuple(tuple(g.position) + tuple(g.orientation) for g in self.grasps)))
 
     # ------------------------------------------------------------ the stepped process

@@ -1,0 +1,176 @@
+"""The agent's process: confined first, then the agent built, then one forked child per episode.
+
+Started by `host.AgentProcess` as ``python -m dgbench.isolation.agent_side FD`` on one end of a
+socket pair. It reads its configuration (trusted, from the host), confines itself
+(`confine`) before any of the agent's code is imported, then either
+
+* ``prepare``: resolves the agent and converts its parameters (what `dgbench run` needs before
+  it starts workers, so that not even the driver imports the agent's code), answers, and exits; or
+* ``serve``: builds the agent once, answers ``ready``, and for every episode the host opens
+  forks a child that serves that episode on the socket it was handed, so every episode starts
+  from the agent as built, as the in-process runner's forked episodes do.
+
+This module imports the agent API and the plugin registry only: nothing of the simulator is in
+this process for an agent to find.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import sys
+import traceback
+from pathlib import Path
+
+from ..agent import AgentError, EpisodeInfo, GraspIK, IterationState, Observation, PlanOutcome, Tools, ToolsUnavailable, sanitize
+from .confine import confine
+from .wire import WireError, recv_trusted, send_json
+
+_RAISABLE = {e.__name__: e for e in (ValueError, TypeError, ToolsUnavailable, RuntimeError)}
+
+
+def main(argv: list[str]) -> int:
+    sock = socket.socket(fileno=int(argv[1]))
+    config = recv_trusted(sock)
+    scratch = Path(config["scratch"])
+    scratch.mkdir(parents=True, exist_ok=True)
+    os.environ["TMPDIR"] = str(scratch)  # tempfile's folder: the one place the agent may write
+    confined = confine(scratch, int(config["memory_bytes"]), int(config["cpu_seconds"]))
+    from .. import plugins  # after confine: resolving an agent runs its module's code
+
+    limits = {"enforced": confined.enforced, "skipped": confined.skipped}
+    try:
+        if config["mode"] == "prepare":
+            chosen = plugins.prepare_agent(config["spec"], config["params"], check=True)
+            send_json(sock, {"op": "prepared", "name": chosen.name, "params": [list(p) for p in chosen.params],
+                             "origin": chosen.origin, **limits})
+            return 0
+        agent = plugins.make_agent(config["spec"], dict(config["params"]))
+    except AgentError as e:
+        send_json(sock, {"op": "agent_error", "agent": str(e.agent), "message": str(e.message)})
+        return 1
+    except BaseException as e:  # noqa: BLE001  (what make_agent does not name: report it, do not hang the host)
+        send_json(sock, {"op": "agent_error", "agent": str(config["spec"]), "message": f"{type(e).__name__}: {e}"})
+        return 1
+    send_json(sock, {"op": "ready", **limits})
+    signal.signal(signal.SIGCHLD, signal.SIG_IGN)  # episodes' children reap themselves
+    while True:
+        try:
+            _, fds, _, _ = socket.recv_fds(sock, 16, 1)
+        except OSError:
+            return 0
+        if not fds:  # the host closed: the run is over
+            return 0
+        pid = os.fork()
+        if pid == 0:
+            sock.close()
+            os.setpgid(0, 0)  # its own group, which the host kills at the episode's end
+            signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+            code = 0
+            try:
+                _serve_episode(agent, config["agent_name"], socket.socket(fileno=fds[0]))
+            except BaseException:  # noqa: BLE001
+                code = 1
+            os._exit(code)
+        os.close(fds[0])
+        send_json(sock, {"op": "forked", "pid": pid})
+
+
+class _RemoteTools(Tools):
+    """The metered tools, executed by the episode on the other end of the socket."""
+
+    def __init__(self, sock: socket.socket):
+        self._sock = sock
+        self.open = True
+
+    def _call(self, name: str, *args):
+        if not self.open:
+            raise ToolsUnavailable(f"Tools.{name}() was called outside the act() call that got these tools")
+        send_json(self._sock, {"op": "tool", "name": name, "args": list(args)})
+        kind, value = recv_trusted(self._sock)
+        if kind == "raise":
+            raise _RAISABLE.get(value[0], RuntimeError)(value[1])
+        return value
+
+    def now(self) -> float:
+        return self._call("now")
+
+    def time_left(self) -> float:
+        return self._call("time_left")
+
+    def predict(self, look_ahead: float) -> object:
+        return self._call("predict", _plain(look_ahead))
+
+    def predict_many(self, look_aheads) -> object:
+        import numpy as np
+
+        return self._call("predict_many", [_plain(t) for t in np.atleast_1d(np.asarray(look_aheads, dtype=object))])
+
+    def grasp_ik(self, object_pose) -> GraspIK:
+        import numpy as np
+
+        return self._call("grasp_ik", [_plain(v) for v in np.ravel(np.asarray(object_pose, dtype=object))])
+
+    def plan(self, look_ahead: float, budget: float) -> PlanOutcome:
+        return self._call("plan", _plain(look_ahead), _plain(budget))
+
+
+def _plain(v):
+    """A tool argument as JSON can carry it exactly (a float's repr round-trips); the episode checks it."""
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return str(v)
+
+
+def _serve_episode(agent, name: str, sock: socket.socket) -> None:
+    states: list[IterationState] = []
+    while True:
+        try:
+            message = recv_trusted(sock)
+        except WireError:
+            return
+        op = message[0]
+        if op == "end":
+            return
+        if op == "reset":
+            info: EpisodeInfo = message[1]
+            try:
+                agent.reset(info)
+            except AgentError as e:
+                send_json(sock, {"op": "agent_error", "agent": str(e.agent), "message": str(e.message)})
+                continue
+            except BaseException as e:  # noqa: BLE001  (sys.exit and KeyboardInterrupt too)
+                send_json(sock, {"op": "raised", "message": _raised("reset", e)})
+                continue
+            send_json(sock, {"op": "ok"})
+            continue
+        states.append(message[1])  # ("act", the current iteration's state)
+        tools = _RemoteTools(sock)
+        try:
+            raw = agent.act(Observation.from_history(states, tools))
+        except AgentError as e:
+            send_json(sock, {"op": "agent_error", "agent": str(e.agent), "message": str(e.message)})
+            continue
+        except BaseException as e:  # noqa: BLE001
+            send_json(sock, {"op": "raised", "message": _raised("act", e)})
+            continue
+        finally:
+            tools.open = False
+        try:
+            sanitize(raw, name)  # the episode applies the rule again to the numbers; here only what it refuses
+        except AgentError as e:
+            send_json(sock, {"op": "rejected", "message": str(e.message)})
+            continue
+        send_json(sock, {"op": "action", "look_ahead": float(raw.look_ahead), "time_budget": float(raw.time_budget)})
+
+
+def _raised(call: str, e: BaseException) -> str:
+    """The in-process runner's wording (pipeline.episode._agent_error), so rows agree."""
+    tb = traceback.extract_tb(e.__traceback__)[-1]
+    return f"{call}() raised {type(e).__name__}: {e} ({tb.filename}:{tb.lineno})"
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))
