@@ -4,7 +4,8 @@ Two measurements, each as a ratio within one run (this machine is shared and noi
 
 1. **Per decision**: one ``act()`` round trip (the current state out, the action back) and one
    tool call round trip (``tools.predict``), sandboxed, against the same calls in-process, on a
-   stub observation and stub tools (nothing but the isolation is timed).
+   stub observation and stub tools (nothing but the isolation is timed), with this process and
+   the agent's on one core, as the runner places a sandboxed worker and its agent.
 2. **Whole episodes**: the first N trials of a setup through the real runner (one worker), with
    ``agent_process`` "none" and "sandbox" alternated (timed from the first trial's result to the
    last's, so that start-up is left out) over ``--repeats`` rounds, for an agent that
@@ -25,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+import dgbench  # noqa: F401  first: it pins the numerics before numpy loads (dgbench/numerics.py)
+
 HERE = Path(__file__).resolve().parent
 
 AGENTS_FILE = HERE / "sandbox_cost_agents.py"
@@ -42,6 +45,10 @@ def per_decision(n: int) -> dict:
         def predict(self, look_ahead):
             return np.zeros(7)
 
+    import os
+
+    before = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(before)})  # as the runner pins a sandboxed worker (and its agent) to one core
     state = IterationState.zeros()
     obs = Observation.from_history([state], StubTools())
     info = EpisodeInfo("blocks_3_6", 0, "mustard_bottle")
@@ -67,6 +74,7 @@ def per_decision(n: int) -> dict:
         calls = 10 if label == "tool_call" else 0
         out[label] = {"in_process_us": t_in * 1e6, "sandboxed_us": t_out * 1e6,
                       "overhead_us": (t_out - t_in) * 1e6 / (calls or 1), "per": "tool call" if calls else "decision"}
+    os.sched_setaffinity(0, before)
     return out
 
 

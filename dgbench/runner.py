@@ -133,12 +133,19 @@ class WorkerStartError(RuntimeError):
     """A worker could not load the setup, the grasps or the agent: the run stops, nothing is stored."""
 
 
-def _init(spec: RunSpec) -> None:
+def _init(spec: RunSpec, core: int | None = None) -> None:
     # An initialiser that raises makes multiprocessing respawn the worker forever; keep the
     # error and report it from the first task instead.
     global _WORKER, _INIT_ERROR
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
     _die_with_parent()
+    if core is not None and spec.agent_process == "sandbox":
+        # A sandboxed worker, its episodes and its agent's process share one core: they take turns, and
+        # waking a process on another core costs several times a switch on one (isolation.host).
+        try:
+            os.sched_setaffinity(0, {core})
+        except (OSError, AttributeError):
+            pass
     try:
         from .sim.assets import import_pybullet_quietly
 
@@ -261,9 +268,9 @@ def _read_until(fd: int, deadline: float) -> bytes | None:
         os.close(fd)
 
 
-def _serve(spec: RunSpec, conn) -> None:
+def _serve(spec: RunSpec, conn, core: int | None = None) -> None:
     """A worker process: build once, then run the trials the driver sends, one at a time."""
-    _init(spec)
+    _init(spec, core)
     while True:
         try:
             trial_id = conn.recv()
@@ -301,12 +308,19 @@ class LocalPool:
         deaths: dict[int, int] = {}
         slots: dict[object, list] = {}  # conn -> [process, trial in flight or None]
 
+        cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        pinned: dict[object, int] = {}  # conn -> the core its worker is pinned to
+
         def start() -> None:
             mine, theirs = ctx.Pipe()
-            proc = ctx.Process(target=_serve, args=(spec, theirs), daemon=True)
+            # The least used core (one each while there are as many workers as cores).
+            core = min(cores, key=lambda c: (list(pinned.values()).count(c), c)) if cores else None
+            proc = ctx.Process(target=_serve, args=(spec, theirs, core), daemon=True)
             proc.start()
             theirs.close()
             slots[mine] = [proc, None]
+            if core is not None:
+                pinned[mine] = core
 
         def feed(conn) -> None:
             slot = slots[conn]
@@ -332,6 +346,7 @@ class LocalPool:
                     except (EOFError, OSError):  # the worker died with this trial in flight
                         proc.join()
                         del slots[conn]
+                        pinned.pop(conn, None)
                         deaths[trial] = deaths.get(trial, 0) + 1
                         how = _death(proc.exitcode)
                         if deaths[trial] > self.retries:

@@ -172,6 +172,34 @@ class IterationState:
                 values[name] = part[0] > 0.5 if kind == "bool" else part[0]
         return cls(**values)
 
+    def to_row64(self) -> bytes:
+        """This iteration's fields in layout order as float64 bytes, exact (``to_array`` is float32):
+        how a state travels to an agent in its own process (`from_row64`)."""
+        return np.concatenate([np.ravel(getattr(self, name)) for name, _, _ in _FIELDS], dtype=np.float64).tobytes()
+
+    @classmethod
+    def from_row64(cls, data: bytes) -> IterationState:
+        """The inverse of `to_row64`: the same values and types, arrays read-only."""
+        row = np.frombuffer(data, dtype=np.float64)  # read-only, so are its views
+        if row.shape != (OBS_DIM - 1,):
+            raise ValueError(f"IterationState.from_row64: expected {OBS_DIM - 1} values, got {row.shape}")
+        state = object.__new__(cls)  # the values are already checked and typed: no __post_init__
+        for name, shape, kind in _FIELDS:
+            part = row[_SLICES[name]]
+            if kind == "vec":
+                value = part.reshape(shape)
+            elif kind == "mask":
+                value = part > 0.5
+                value.setflags(write=False)
+            elif kind == "int":
+                value = int(part[0])
+            elif kind == "bool":
+                value = bool(part[0] > 0.5)
+            else:
+                value = float(part[0])
+            object.__setattr__(state, name, value)
+        return state
+
     @classmethod
     def zeros(cls) -> IterationState:
         """The padding state: every field zero."""

@@ -23,16 +23,28 @@ import sys
 import traceback
 from pathlib import Path
 
-from ..agent import AgentError, EpisodeInfo, GraspIK, IterationState, Observation, PlanOutcome, Tools, ToolsUnavailable, sanitize
+from ..agent import (
+    HISTORY,
+    AgentError,
+    EpisodeInfo,
+    GraspIK,
+    IterationState,
+    Observation,
+    PlanOutcome,
+    Tools,
+    ToolsUnavailable,
+    sanitize,
+)
 from .confine import confine
-from .wire import WireError, recv_trusted, send_json
+from .wire import Channel, WireError
 
 _RAISABLE = {e.__name__: e for e in (ValueError, TypeError, ToolsUnavailable, RuntimeError)}
 
 
 def main(argv: list[str]) -> int:
     sock = socket.socket(fileno=int(argv[1]))
-    config = recv_trusted(sock)
+    control = Channel(sock)
+    config = control.recv_trusted()
     scratch = Path(config["scratch"])
     scratch.mkdir(parents=True, exist_ok=True)
     os.environ["TMPDIR"] = str(scratch)  # tempfile's folder: the one place the agent may write
@@ -43,17 +55,17 @@ def main(argv: list[str]) -> int:
     try:
         if config["mode"] == "prepare":
             chosen = plugins.prepare_agent(config["spec"], config["params"], check=True)
-            send_json(sock, {"op": "prepared", "name": chosen.name, "params": [list(p) for p in chosen.params],
+            control.send_json({"op": "prepared", "name": chosen.name, "params": [list(p) for p in chosen.params],
                              "origin": chosen.origin, **limits})
             return 0
         agent = plugins.make_agent(config["spec"], dict(config["params"]))
     except AgentError as e:
-        send_json(sock, {"op": "agent_error", "agent": str(e.agent), "message": str(e.message)})
+        control.send_json({"op": "agent_error", "agent": str(e.agent), "message": str(e.message)})
         return 1
     except BaseException as e:  # noqa: BLE001  (what make_agent does not name: report it, do not hang the host)
-        send_json(sock, {"op": "agent_error", "agent": str(config["spec"]), "message": f"{type(e).__name__}: {e}"})
+        control.send_json({"op": "agent_error", "agent": str(config["spec"]), "message": f"{type(e).__name__}: {e}"})
         return 1
-    send_json(sock, {"op": "ready", **limits})
+    control.send_json({"op": "ready", **limits})
     signal.signal(signal.SIGCHLD, signal.SIG_IGN)  # episodes' children reap themselves
     while True:
         try:
@@ -69,26 +81,26 @@ def main(argv: list[str]) -> int:
             signal.signal(signal.SIGCHLD, signal.SIG_DFL)
             code = 0
             try:
-                _serve_episode(agent, config["agent_name"], socket.socket(fileno=fds[0]))
+                _serve_episode(agent, config["agent_name"], Channel(socket.socket(fileno=fds[0])))
             except BaseException:  # noqa: BLE001
                 code = 1
             os._exit(code)
         os.close(fds[0])
-        send_json(sock, {"op": "forked", "pid": pid})
+        control.send_json({"op": "forked", "pid": pid})
 
 
 class _RemoteTools(Tools):
     """The metered tools, executed by the episode on the other end of the socket."""
 
-    def __init__(self, sock: socket.socket):
-        self._sock = sock
+    def __init__(self, channel: Channel):
+        self._channel = channel
         self.open = True
 
     def _call(self, name: str, *args):
         if not self.open:
             raise ToolsUnavailable(f"Tools.{name}() was called outside the act() call that got these tools")
-        send_json(self._sock, {"op": "tool", "name": name, "args": list(args)})
-        kind, value = recv_trusted(self._sock)
+        self._channel.send_json({"op": "tool", "name": name, "args": list(args)})
+        kind, value = self._channel.recv_trusted()
         if kind == "raise":
             raise _RAISABLE.get(value[0], RuntimeError)(value[1])
         return value
@@ -124,11 +136,12 @@ def _plain(v):
         return str(v)
 
 
-def _serve_episode(agent, name: str, sock: socket.socket) -> None:
+def _serve_episode(agent, name: str, channel: Channel) -> None:
     states: list[IterationState] = []
+    pad = IterationState.zeros()  # the padding state, built once
     while True:
         try:
-            message = recv_trusted(sock)
+            message = channel.recv_trusted()
         except WireError:
             return
         op = message[0]
@@ -139,31 +152,34 @@ def _serve_episode(agent, name: str, sock: socket.socket) -> None:
             try:
                 agent.reset(info)
             except AgentError as e:
-                send_json(sock, {"op": "agent_error", "agent": str(e.agent), "message": str(e.message)})
+                channel.send_json({"op": "agent_error", "agent": str(e.agent), "message": str(e.message)})
                 continue
             except BaseException as e:  # noqa: BLE001  (sys.exit and KeyboardInterrupt too)
-                send_json(sock, {"op": "raised", "message": _raised("reset", e)})
+                channel.send_json({"op": "raised", "message": _raised("reset", e)})
                 continue
-            send_json(sock, {"op": "ok"})
+            channel.send_json({"op": "ok"})
             continue
-        states.append(message[1])  # ("act", the current iteration's state)
-        tools = _RemoteTools(sock)
+        states.append(IterationState.from_row64(message[1]))  # ("act", the current iteration's state)
+        recent = states[-HISTORY:]
+        tools = _RemoteTools(channel)
+        obs = Observation((pad,) * (HISTORY - len(recent)) + tuple(recent),
+                          (False,) * (HISTORY - len(recent)) + (True,) * len(recent), tools)
         try:
-            raw = agent.act(Observation.from_history(states, tools))
+            raw = agent.act(obs)
         except AgentError as e:
-            send_json(sock, {"op": "agent_error", "agent": str(e.agent), "message": str(e.message)})
+            channel.send_json({"op": "agent_error", "agent": str(e.agent), "message": str(e.message)})
             continue
         except BaseException as e:  # noqa: BLE001
-            send_json(sock, {"op": "raised", "message": _raised("act", e)})
+            channel.send_json({"op": "raised", "message": _raised("act", e)})
             continue
         finally:
             tools.open = False
         try:
             sanitize(raw, name)  # the episode applies the rule again to the numbers; here only what it refuses
         except AgentError as e:
-            send_json(sock, {"op": "rejected", "message": str(e.message)})
+            channel.send_json({"op": "rejected", "message": str(e.message)})
             continue
-        send_json(sock, {"op": "action", "look_ahead": float(raw.look_ahead), "time_budget": float(raw.time_budget)})
+        channel.send_json({"op": "action", "look_ahead": float(raw.look_ahead), "time_budget": float(raw.time_budget)})
 
 
 def _raised(call: str, e: BaseException) -> str:

@@ -35,7 +35,7 @@ from pathlib import Path
 from ..agent import AgentError, EpisodeInfo, MetaParams, Observation
 from ..agent.params import RejectedAction
 from ..plugins import AgentSpec, static_identity
-from .wire import Timeout, WireError, number, recv_untrusted, send_pickle, text
+from .wire import Channel, Timeout, WireError, number, text
 
 _CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 _TOOLS = {"now": 0, "time_left": 0, "predict": 1, "predict_many": 1, "grasp_ik": 1, "plan": 2}
@@ -83,10 +83,11 @@ class _Started:
                                      pass_fds=[theirs.fileno()], env=env, stdin=subprocess.DEVNULL)
         theirs.close()
         self.sock = mine
-        send_pickle(mine, {**config, "scratch": str(self.scratch), "memory_bytes": int(limits.memory_gib * 2**30),
+        self.channel = Channel(mine, limits.startup_timeout)
+        self.channel.send_pickle({**config, "scratch": str(self.scratch), "memory_bytes": int(limits.memory_gib * 2**30),
                            "cpu_seconds": int(limits.cpu_seconds)})
         try:
-            self.reply = recv_untrusted(mine, limits.startup_timeout)
+            self.reply = self.channel.recv_untrusted()
         except WireError as e:
             self.close()
             raise AgentError(config["spec"], f"its process did not start ({e}; exit status {self.proc.poll()})") from None
@@ -137,7 +138,7 @@ class AgentProcess:
             ours, theirs = socket.socketpair()
             try:
                 socket.send_fds(self._started.sock, [b"e"], [theirs.fileno()])
-                reply = recv_untrusted(self._started.sock, self.limits.startup_timeout)
+                reply = self._started.channel.recv_untrusted()
                 pid = int(number(reply, "pid"))
             except (OSError, WireError):
                 ours.close()
@@ -151,7 +152,8 @@ class AgentProcess:
             if _parent_of(pid) != self._started.proc.pid:  # only ever signal the process we started
                 ours.close()
                 raise WireError(f"the agent's process named pid {pid}, which is not its child")
-            return RemoteAgent(self.spec.label, ours, pid, self.limits)
+            _share_a_core(pid)
+            return RemoteAgent(self.spec.label, Channel(ours, self.limits.decision_timeout), pid, self.limits)
         raise AssertionError("unreachable")
 
     def close(self) -> None:
@@ -163,8 +165,8 @@ class AgentProcess:
 class RemoteAgent:
     """One episode's agent in its child process; ``reset``/``act`` as an in-process agent's."""
 
-    def __init__(self, name: str, sock: socket.socket, pid: int, limits: Limits):
-        self.name, self.sock, self.pid, self.limits = name, sock, pid, limits
+    def __init__(self, name: str, channel: Channel, pid: int, limits: Limits):
+        self.name, self.channel, self.pid, self.limits = name, channel, pid, limits
         self.decisions = 0
         self.own_seconds = 0.0  # wall time spent waiting for the agent's answers (not in tools)
 
@@ -173,7 +175,7 @@ class RemoteAgent:
         self._answer("reset")
 
     def act(self, obs: Observation):
-        self._send(("act", obs.latest), "act")
+        self._send(("act", obs.latest.to_row64()), "act")
         tools = obs.tools
         while True:
             reply = self._answer("act")
@@ -191,25 +193,25 @@ class RemoteAgent:
 
     def finish(self) -> None:
         """Ends the episode's child and whatever it started in its group (called by the worker)."""
-        self.sock.close()
+        self.channel.close()
         _kill_group(self.pid)
 
     def detach(self) -> None:
         """Closes this process's copy of the socket (the worker's, after forking the episode)."""
-        self.sock.close()
+        self.channel.close()
 
     # ------------------------------------------------------------------
 
     def _send(self, message, call: str) -> None:
         try:
-            send_pickle(self.sock, message)
+            self.channel.send_pickle(message)
         except WireError as e:
             raise AgentError(self.name, f"{call}(): the agent's process is gone ({e})") from None
 
     def _answer(self, call: str) -> dict:
         t0 = time.perf_counter()
         try:
-            reply = recv_untrusted(self.sock, self.limits.decision_timeout)
+            reply = self.channel.recv_untrusted()
         except Timeout:
             _kill_group(self.pid)
             raise AgentError(self.name, f"{call}() gave no answer within {self.limits.decision_timeout:g} s "
@@ -252,6 +254,18 @@ class RemoteAgent:
                              f"decisions, over its allowance of {self.limits.allowance_start:g} s + "
                              f"{self.limits.allowance_per_decision:g} s per decision (--agent-allowance; the virtual clock "
                              "charges a decision a constant, so an agent's own computation is limited instead)")
+
+
+def _share_a_core(pid: int) -> None:
+    """Runs the agent's child on the core this worker is pinned to, if it is pinned to one (the runner
+    pins sandboxed workers, `runner.LocalPool`): the episode and its agent take turns, and waking a
+    process on another core costs far more than a switch on one (in virtual machines above all)."""
+    try:
+        mine = os.sched_getaffinity(0)
+        if len(mine) == 1:
+            os.sched_setaffinity(pid, mine)
+    except (OSError, AttributeError):
+        pass
 
 
 def _stat(pid: int) -> list[str] | None:

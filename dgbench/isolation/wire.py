@@ -12,10 +12,8 @@ from __future__ import annotations
 import json
 import math
 import pickle
-import select
 import socket
 import struct
-import time
 
 MAX_REPLY = 1 << 16  # bytes of one message from the agent: an action, a tool call or an error
 _HEADER = struct.Struct("<cI")  # kind (b"J" json, b"P" pickle), length
@@ -29,60 +27,76 @@ class Timeout(WireError):
     pass
 
 
-def _send(sock: socket.socket, kind: bytes, body: bytes) -> None:
-    try:
-        sock.sendall(_HEADER.pack(kind, len(body)) + body)
-    except OSError as e:
-        raise WireError(f"the other side is gone ({e.strerror or e})") from None
+class Channel:
+    """One end of the socket, framed and buffered (one ``recv`` usually reads a whole message).
 
+    ``timeout``: seconds a read may wait for the other side (None: forever), `Timeout` after.
+    """
 
-def send_json(sock: socket.socket, message: dict) -> None:
-    _send(sock, b"J", json.dumps(message, allow_nan=False, separators=(",", ":")).encode())
+    def __init__(self, sock: socket.socket, timeout: float | None = None):
+        self.sock = sock
+        self.buf = bytearray()
+        sock.settimeout(timeout)  # once: switching modes per call costs system calls
 
+    def fileno(self) -> int:
+        return self.sock.fileno()
 
-def send_pickle(sock: socket.socket, message: object) -> None:
-    """Benchmark -> agent only."""
-    _send(sock, b"P", pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL))
+    def close(self) -> None:
+        self.sock.close()
 
-
-def _read_exactly(sock: socket.socket, n: int, deadline: float | None) -> bytes:
-    chunks, got = [], 0
-    while got < n:
-        if deadline is not None:
-            left = deadline - time.monotonic()
-            if left <= 0 or not select.select([sock], [], [], left)[0]:
-                raise Timeout("no answer in time")
+    def _send(self, kind: bytes, body: bytes) -> None:
         try:
-            chunk = sock.recv(min(n - got, 1 << 20))
+            self.sock.sendall(_HEADER.pack(kind, len(body)) + body)
+        except socket.timeout:
+            raise Timeout("the other side does not read") from None
         except OSError as e:
             raise WireError(f"the other side is gone ({e.strerror or e})") from None
-        if not chunk:
-            raise WireError("the other side closed the connection")
-        chunks.append(chunk)
-        got += len(chunk)
-    return b"".join(chunks)
 
+    def send_json(self, message: dict) -> None:
+        self._send(b"J", json.dumps(message, allow_nan=False, separators=(",", ":")).encode())
 
-def recv_untrusted(sock: socket.socket, timeout: float | None = None) -> dict:
-    """One JSON object from the agent's side (WireError if it is anything else or too long)."""
-    deadline = None if timeout is None else time.monotonic() + timeout
-    kind, length = _HEADER.unpack(_read_exactly(sock, _HEADER.size, deadline))
-    if kind != b"J" or length > MAX_REPLY:
-        raise WireError(f"a message the protocol does not allow (kind {kind!r}, {length} bytes)")
-    try:
-        message = json.loads(_read_exactly(sock, length, deadline), parse_constant=_no_constant)
-    except (ValueError, UnicodeDecodeError) as e:
-        raise WireError(f"a message that is not JSON ({e})") from None
-    if not isinstance(message, dict) or not isinstance(message.get("op"), str):
-        raise WireError("a message without an 'op'")
-    return message
+    def send_pickle(self, message: object) -> None:
+        """Benchmark -> agent only."""
+        self._send(b"P", pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL))
 
+    def _fill(self, n: int) -> None:
+        while len(self.buf) < n:
+            try:
+                chunk = self.sock.recv(1 << 16)
+            except socket.timeout:
+                raise Timeout("no answer in time") from None
+            except OSError as e:
+                raise WireError(f"the other side is gone ({e.strerror or e})") from None
+            if not chunk:
+                raise WireError("the other side closed the connection")
+            self.buf += chunk
 
-def recv_trusted(sock: socket.socket) -> object:
-    """One message from the benchmark's side (the agent's process reads these)."""
-    kind, length = _HEADER.unpack(_read_exactly(sock, _HEADER.size, None))
-    body = _read_exactly(sock, length, None)
-    return pickle.loads(body) if kind == b"P" else json.loads(body)
+    def _frame(self, untrusted: bool) -> tuple[bytes, bytes]:
+        self._fill(_HEADER.size)
+        kind, length = _HEADER.unpack_from(self.buf)
+        if untrusted and (kind != b"J" or length > MAX_REPLY):
+            raise WireError(f"a message the protocol does not allow (kind {kind!r}, {length} bytes)")
+        end = _HEADER.size + length
+        self._fill(end)
+        body = bytes(self.buf[_HEADER.size:end])
+        del self.buf[:end]
+        return kind, body
+
+    def recv_untrusted(self) -> dict:
+        """One JSON object from the agent's side (WireError if it is anything else or too long)."""
+        _, body = self._frame(untrusted=True)
+        try:
+            message = json.loads(body, parse_constant=_no_constant)
+        except (ValueError, UnicodeDecodeError) as e:
+            raise WireError(f"a message that is not JSON ({e})") from None
+        if not isinstance(message, dict) or not isinstance(message.get("op"), str):
+            raise WireError("a message without an 'op'")
+        return message
+
+    def recv_trusted(self) -> object:
+        """One message from the benchmark's side (the agent's process reads these)."""
+        kind, body = self._frame(untrusted=False)
+        return pickle.loads(body) if kind == b"P" else json.loads(body)
 
 
 def _no_constant(name: str):

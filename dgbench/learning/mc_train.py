@@ -8,7 +8,8 @@ or from the grid search's tuned file; without either the run refuses to start. A
 keeps the checkpoint's fixed value (and its PPO settings; ``n_steps`` then has no effect).
 
 A run folder (default ``results/training/mc_<variant>/seed_<S>/``) holds ``checkpoint.zip``
-(SB3's file, plus ``dgbench_mc.json`` inside it: variant, fixed values, episodes, steps),
+(SB3's file, plus ``dgbench_mc.json`` inside it: variant, fixed values, episodes, steps, and the
+wall seconds spent collecting rollouts and in PPO's updates),
 ``episodes.parquet`` (one row per finished episode: index, outcome, success, steps, wall time,
 std, running success rate over the past 1,000 episodes) and ``training_curve.png`` one level
 up (over all seed folders). Both files are written to a temporary name and renamed, at the
@@ -285,13 +286,17 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
         steps0 = int(model.num_timesteps)
         schedule = StdSchedule(done0, every)
         t_start = time.time() - (rows[-1]["wall_time"] if rows else 0.0)  # wall time counts across resumes
+        # Wall seconds collecting rollouts (environment steps and the policy's forward passes) and the
+        # rest (PPO's updates, saving), summed across resumes: where training's time goes.
+        spent = {k: float((meta or {}).get(k, 0.0)) for k in ("rollout_seconds", "update_seconds")}
+        clock = {"mark": time.perf_counter()}
         counts = np.zeros(config.workers, np.int64)
         saved = [len(rows)]  # episodes at the last save
 
         def save():
             m = {"format": "dgbench.mc/1", "variant": config.variant, "fixed": fixed, "episodes": len(rows),
                  "steps": int(model.num_timesteps), "seed": config.seed, "setup": config.setup, "std_every": every,
-                 "controls": [["look_ahead", "time_budget"][i] for i in CONTROLS[config.variant]]}
+                 "controls": [["look_ahead", "time_budget"][i] for i in CONTROLS[config.variant]], **spent}
             _write_log(rows, log_path)  # the log first: a checkpoint never counts episodes the log lacks
             _atomic_save(model, ckpt, m)
             if snapshot_due(saved[0], len(rows)):
@@ -311,7 +316,15 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
                         on_episode(rows[-1])
                 return len(rows) < config.episodes and (config.max_steps is None or model.num_timesteps < config.max_steps)
 
+            def _on_rollout_start(self) -> None:
+                now = time.perf_counter()
+                spent["update_seconds"] += now - clock["mark"]
+                clock["mark"] = now
+
             def _on_rollout_end(self) -> None:
+                now = time.perf_counter()
+                spent["rollout_seconds"] += now - clock["mark"]
+                clock["mark"] = now
                 save()
 
         if len(rows) < config.episodes and (config.max_steps is None or steps0 < config.max_steps):

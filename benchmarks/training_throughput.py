@@ -1,0 +1,75 @@
+"""Training throughput of `dgbench train mc`, and what the paper's schedule costs at that rate.
+
+Runs a short real training (``--rollouts`` PPO rollouts of ``--n-steps`` steps per worker, on
+the real environment) into a temporary folder and reads its log and checkpoint record: environment
+steps and episodes per second, steps per episode, and the share of wall time in PPO's updates
+(the rest collects rollouts: episodes and the policy's forward passes). Then the cost of the
+paper's schedule (std from 1 down by 0.05 every 5,000 episodes to 0.05, on to 150,000 episodes;
+`--std-every` compresses both in proportion) for one seed, in hours and core-hours, at that rate.
+
+    python benchmarks/training_throughput.py --variant tl --workers 2 --rollouts 3 \\
+        --json results/bench/training_throughput.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+PAPER_EPISODES, PAPER_STD_EVERY = 150_000, 5_000
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--variant", default="tl", choices=["tl", "t", "l"])
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--rollouts", type=int, default=3)
+    ap.add_argument("--n-steps", type=int, default=512)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args(argv)
+
+    from dgbench.learning.mc_train import TrainConfig, read_log, read_meta, train
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / f"mc_{args.variant}" / "seed_0"
+        t0 = time.perf_counter()
+        result = train(TrainConfig(args.variant, episodes=10**9, workers=args.workers, out=out, n_steps=args.n_steps,
+                                   max_steps=args.rollouts * args.n_steps * args.workers))
+        wall = time.perf_counter() - t0
+        rows = read_log(out / "episodes.parquet")
+        meta = read_meta(out / "checkpoint.zip")
+    rollout, update = meta["rollout_seconds"], meta["update_seconds"]
+    learn = rollout + update
+    eps = len(rows) / learn
+    report = {
+        "command": "benchmarks/training_throughput.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "variant": args.variant, "workers": args.workers, "steps": result.steps, "episodes": len(rows),
+        "steps_per_episode": result.steps / max(len(rows), 1), "wall_seconds": wall,
+        "rollout_seconds": rollout, "update_seconds": update, "update_share": update / learn,
+        "steps_per_second": result.steps / learn, "episodes_per_second": eps,
+        "episodes_per_second_per_core": eps / args.workers,
+        "schedules": [],
+    }
+    for every in (PAPER_STD_EVERY, 1000, 500, 250):
+        episodes = PAPER_EPISODES * every // PAPER_STD_EVERY
+        hours = episodes / eps / 3600
+        report["schedules"].append({"std_every": every, "episodes": episodes, "hours": hours,
+                                    "core_hours": hours * args.workers})
+    print(f"mc_{args.variant}, {args.workers} workers: {result.steps} steps, {len(rows)} episodes "
+          f"({report['steps_per_episode']:.0f} steps each) in {learn:.0f} s: {report['steps_per_second']:.1f} steps/s, "
+          f"{eps:.3f} episodes/s ({report['episodes_per_second_per_core']:.3f} per core); PPO updates "
+          f"{report['update_share']:.1%} of the time")
+    for s in report["schedules"]:
+        print(f"  std every {s['std_every']:>5} episodes: {s['episodes']:>7,} episodes = {s['hours']:.1f} h "
+              f"({s['core_hours']:.1f} core-hours) per seed")
+    if args.json:
+        args.json.write_text(json.dumps(report, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
