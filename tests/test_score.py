@@ -385,3 +385,21 @@ def test_a_corrupted_part_gets_one_line_naming_it_from_run_and_score(tmp_path):
                                     "--agent-process", "none"])
     assert out.exit_code != 0 and part.name in out.output and "Move that file away" in out.output, out.output
     assert out.exception is None or isinstance(out.exception, SystemExit), out.exception
+
+
+def test_a_hidden_suite_is_made_run_and_named_on_the_leaderboard(tmp_path):
+    from click.testing import CliRunner
+
+    from dgbench.cli import main
+
+    hidden, results = tmp_path / "hidden", tmp_path / "scores"
+    r = CliRunner()
+    out = r.invoke(main, ["make-scenarios", "--setup", "blocks_3_6", "--seed", "12345", "--trials", "2", "--out", str(hidden)])
+    assert out.exit_code == 0, out.output
+    out = r.invoke(main, ["run", "--agent", "random", "--setup", "blocks_3_6", "--scenarios", str(hidden), "--trials", "2",
+                          "--workers", "1", "--out", str(results)])
+    assert out.exit_code == 0, out.output
+    out = r.invoke(main, ["score", "--results", str(results), "--no-plot"])
+    assert out.exit_code == 0, out.output
+    board = (results / "LEADERBOARD.md").read_text()
+    assert "another suite than the public one" in board and "frozen public suite" not in board
