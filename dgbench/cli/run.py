@@ -136,8 +136,13 @@ def _warn_numerics() -> None:
               help="Seconds per decision (CPU, or wall time to answer) a sandboxed agent may use on average over an "
                    f"episode, plus {Limits.allowance_start:g} s, past which its trial ends in an error: the virtual clock "
                    "charges a decision a constant, so an agent's own computation is limited instead.")
+@click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True,
+              help="Where trials run: worker processes on this machine, or Ray actors on a cluster (same rows; "
+                   "pip install 'dgbench[ray]').")
+@click.option("--address", default=None, help="The Ray cluster to join (ray start --head prints it; default: a new "
+              "local Ray instance). Only with --executor ray.")
 def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenarios, iterations, trial_timeout,
-        agent_process, decision_timeout, agent_memory, agent_allowance) -> None:
+        agent_process, decision_timeout, agent_memory, agent_allowance, executor, address) -> None:
     """Runs an agent on a setup's frozen trials; resumes where a previous run stopped."""
 
     from ..agent import AgentError
@@ -164,7 +169,21 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
     n = min(trials or len(suite.trials), len(suite.trials))
     if trials and trials > n:
         err_console.print(f"[yellow]note:[/] {setup} has {n:,} trials: running all {n:,}, not {trials:,}")
-    workers = workers or os.cpu_count() or 1
+    if address and executor != "ray":
+        _fail("--address names a Ray cluster: add --executor ray")
+    if executor == "ray":
+        from ..ray_executor import RayPool, RayUnavailable
+
+        pool = RayPool(workers, address)
+        try:
+            workers = workers or pool.cluster_cpus()
+        except RayUnavailable as e:
+            _fail(str(e))
+        where = f"Ray cluster {address or '(local instance)'}" + (f", dashboard {pool.dashboard_url}" if pool.dashboard_url else "")
+        console.print(f"[bold]{where}[/]: {pool.cluster_cpus()} CPUs")
+    else:
+        workers = workers or os.cpu_count() or 1
+        pool = LocalPool(workers)
     rs = RunSpec(setup, spec, clock, str(scenarios) if scenarios else None, cost=cost, iterations=iterations,
                  trial_timeout=trial_timeout, agent_process=agent_process, limits=limits)
     console.print(f"[bold]{spec.label}[/] on [bold]{setup}[/]: {n} trials, {workers} workers, {clock} clock, "
@@ -180,10 +199,12 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
 
         def on_result(out, prog):
             ran = prog.done - prog.resumed
-            bar.update(task, completed=prog.done, rate=f"success {prog.successes}/{ran} ({prog.successes / max(ran, 1):.1%}), errors {prog.errors}")
+            per_s = ran / max(time.perf_counter() - t0, 1e-9)  # all workers together (the whole cluster under Ray)
+            bar.update(task, completed=prog.done, rate=f"success {prog.successes}/{ran} ({prog.successes / max(ran, 1):.1%}), "
+                                                        f"errors {prog.errors}, {per_s:.2f} episodes/s")
 
         try:
-            store = run_trials(rs, n, str(out_dir), LocalPool(workers), on_result)
+            store = run_trials(rs, n, str(out_dir), pool, on_result)
         except KeyboardInterrupt:
             _fail("interrupted: finished trials are saved; run the same command to carry on", 130)
         except OSError as e:  # a full disk, a folder gone or made read-only mid-run
