@@ -63,7 +63,8 @@ class RayPool:
     def __init__(self, workers: int | None = None, address: str | None = None, retries: int = 3):
         self.workers, self.address, self.retries = workers, address, retries
         self.dashboard_url: str | None = None
-        self.nodes: set[str] = set()
+        self.nodes: set[str] = set()  # the nodes its actors ran on
+        self.lost = 0  # trials lost in flight with their actor, and run again
 
     def connect(self):
         """Joins (or starts) the cluster; returns the ray module. Idempotent."""
@@ -93,32 +94,54 @@ class RayPool:
         n = min(self.workers or self.cluster_cpus(), len(trial_ids))
         todo = list(reversed(trial_ids))
         deaths: dict[int, int] = {}
-        running: dict[object, tuple[object, int]] = {}  # result ref -> (actor, trial)
-        actors = [remote.remote(spec) for _ in range(n)]
+        running: dict[object, tuple[object, int]] = {}  # a trial's result ref -> (actor, trial)
+        starting: dict[object, object] = {}  # a new actor's readiness ref -> actor (it gets trials once up)
+        idle: list[object] = []
+        actors: list[object] = []
+
+        def start() -> None:
+            actor = remote.remote(spec)
+            actors.append(actor)
+            starting[actor.node.remote()] = actor
 
         def feed(actor) -> None:
             if todo:
                 trial = todo.pop()
                 running[actor.run.remote(trial)] = (actor, trial)
+            else:
+                idle.append(actor)
 
         try:
-            for a in actors:
-                feed(a)
-            while running:
-                done, _ = ray.wait(list(running), num_returns=1)
-                ref = done[0]
+            for _ in range(n):
+                start()
+            # A replacement may wait for a CPU that never frees (its node is gone and the others are
+            # busy): the run ends when no trial is left, whatever is still starting.
+            while running or (todo and starting):
+                ref = ray.wait(list(running) + list(starting), num_returns=1)[0][0]
+                if ref in starting:
+                    actor = starting.pop(ref)
+                    try:
+                        self.nodes.add(ray.get(ref))
+                    except ray.exceptions.RayActorError:
+                        if todo:
+                            start()
+                        continue
+                    feed(actor)
+                    continue
                 actor, trial = running.pop(ref)
                 try:
                     out = ray.get(ref)
                 except ray.exceptions.RayActorError as e:  # the actor (or its node) is gone with this trial
+                    self.lost += 1
                     deaths[trial] = deaths.get(trial, 0) + 1
                     if deaths[trial] > self.retries:
                         yield self._given_up(spec, trial, deaths[trial], e)
                     else:
                         todo.append(trial)
-                    replacement = remote.remote(spec)
-                    actors[actors.index(actor)] = replacement
-                    feed(replacement)
+                        if idle:
+                            feed(idle.pop())
+                        else:
+                            start()
                     continue
                 except ray.exceptions.RayTaskError as e:
                     cause = e.as_instanceof_cause()

@@ -47,3 +47,52 @@ def test_address_without_ray_is_refused(tmp_path):
     out = CliRunner().invoke(main, ["run", "--agent", "random", "--setup", SETUP, "--trials", "1", "--address", "x:1",
                                     "--out", str(tmp_path)])
     assert out.exit_code != 0 and "--executor ray" in out.output
+
+
+@pytest.mark.slow
+def test_a_two_node_cluster_that_loses_a_node_midway_loses_and_duplicates_no_trial(tmp_path, monkeypatch):
+    import os
+    import signal
+    import socket
+    import subprocess
+    import time
+
+    import ray
+
+    from dgbench.ray_executor import RayPool
+
+    monkeypatch.setenv("RAY_AUTH_MODE", "disabled")  # a throwaway cluster on this machine
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"127.0.0.1:{port}"
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    subprocess.run(["ray", "start", "--head", "--num-cpus=1", f"--port={port}", "--include-dashboard=false",
+                    "--disable-usage-stats"], check=True, timeout=120, **quiet)
+    node = subprocess.Popen(["ray", "start", f"--address={address}", "--num-cpus=1", "--block"], start_new_session=True, **quiet)
+    try:
+        spec = RunSpec(SETUP, prepare_agent("fixed", FAST))
+        pool = RayPool(2, address=address)
+        pool.connect()
+        deadline = time.monotonic() + 120
+        while ray.cluster_resources().get("CPU", 0) < 2:
+            assert time.monotonic() < deadline, "the second node did not join"
+            time.sleep(1)
+        killed = []
+
+        def kill_the_second_node(out, progress):
+            if progress.done == 2 and not killed:
+                os.killpg(node.pid, signal.SIGKILL)
+                killed.append(True)
+
+        run(spec, 8, str(tmp_path / "ray"), pool, kill_the_second_node)
+        assert killed and pool.lost >= 1 and len(pool.nodes) == 2, (killed, pool.lost, pool.nodes)
+    finally:
+        ray.shutdown()
+        if node.poll() is None:
+            os.killpg(node.pid, signal.SIGKILL)
+        subprocess.run(["ray", "stop", "--force"], timeout=120, **quiet)
+    run(spec, 8, str(tmp_path / "local"), LocalPool(2))
+    trials, iterations = _rows(tmp_path / "ray", spec.agent_label)
+    assert sorted(t["trial_id"] for t in trials) == list(range(8))  # every trial once
+    assert (trials, iterations) == _rows(tmp_path / "local", spec.agent_label)
