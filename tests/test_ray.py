@@ -96,3 +96,30 @@ def test_a_two_node_cluster_that_loses_a_node_midway_loses_and_duplicates_no_tri
     trials, iterations = _rows(tmp_path / "ray", spec.agent_label)
     assert sorted(t["trial_id"] for t in trials) == list(range(8))  # every trial once
     assert (trials, iterations) == _rows(tmp_path / "local", spec.agent_label)
+
+
+@pytest.mark.slow
+def test_training_on_ray_actors_resumes_a_local_checkpoint_and_trains_the_same(tmp_path):
+    import ray
+    import torch
+
+    from dgbench.learning.mc_train import TrainConfig, read_log, train
+
+    def config(folder, steps, executor):
+        return TrainConfig("tl", episodes=10**6, workers=2, out=folder, n_steps=8, batch_size=8, max_steps=steps,
+                           fixed={}, executor=executor)
+
+    local, mixed = tmp_path / "local" / "seed_0", tmp_path / "mixed" / "seed_0"
+    for folder in (local, mixed):
+        train(config(folder, 16, "local"))
+    train(config(local, 48, "local"))
+    try:
+        train(config(mixed, 48, "ray"))  # resumed from the local checkpoint, on Ray actors
+    finally:
+        ray.shutdown()
+    from stable_baselines3 import PPO
+
+    a, b = (PPO.load(f / "checkpoint.zip", device="cpu").policy.state_dict() for f in (local, mixed))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_time"} for r in rows]  # noqa: E731
+    assert strip(read_log(local / "episodes.parquet")) == strip(read_log(mixed / "episodes.parquet"))

@@ -81,7 +81,11 @@ def train_predictor(seed, epochs, trajectories, out, checkpoints, resume) -> Non
 @click.option("--max-steps", type=click.IntRange(min=1), default=None, help="Also stop at this many environment steps in all.")
 @click.option("--std-every", type=click.IntRange(min=1), default=None,
               help="Episodes per 0.05 step of the action std (default: the paper's 5,000; a resumed run keeps its own).")
-def train_mc(variant, episodes, workers, seed, out, fixed_look_ahead, fixed_time_budget, n_steps, max_steps, std_every) -> None:
+@click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True,
+              help="Where the environment workers run: processes here, or Ray actors (pip install 'dgbench[ray]').")
+@click.option("--address", default=None, help="The Ray cluster to join (default: a new local Ray instance).")
+def train_mc(variant, episodes, workers, seed, out, fixed_look_ahead, fixed_time_budget, n_steps, max_steps, std_every,
+             executor, address) -> None:
     """Trains the PPO meta-controller (paper: LSTM actor and critic, scheduled std, gamma 0.95)."""
     from ..learning.mc_train import TrainConfig, TrainingError
     from ..learning.mc_train import train as run_training
@@ -90,11 +94,15 @@ def train_mc(variant, episodes, workers, seed, out, fixed_look_ahead, fixed_time
     try:
         config = TrainConfig(variant, episodes, workers, seed, out, fixed, n_steps=n_steps,
                              batch_size=min(64, n_steps * workers) if n_steps else None, max_steps=max_steps,
-                             std_every=std_every)
+                             std_every=std_every, executor=executor, address=address)
         console.print(f"[bold]mc_{variant}[/] seed {seed}: {episodes:,} episodes, {workers} worker(s) -> {config.folder}")
         result = run_training(config, lambda r: console.print(
             f"episode {r['episode']:6d}: {r['outcome']:<18} {r['steps']:4d} steps, std {r['std']:.2f}") if r["episode"] % 10 == 0 else None)
     except TrainingError as e:
+        _fail(str(e))
+    except RuntimeError as e:  # RayUnavailable: no Ray, or no cluster at --address
+        if type(e).__name__ != "RayUnavailable":
+            raise
         _fail(str(e))
     resumed = f", resumed from step {result.resumed_from:,}" if result.resumed_from else ""
     rate = (f"success over the last {min(result.episodes, 1000):,}: {result.success_rate:.1%}" if result.episodes

@@ -23,7 +23,8 @@ which the mc agents load by default.
 Workers: with ``workers=1`` the environment lives in this process (`DummyVecEnv`: each
 episode already runs in a forked child); with more, SB3's `SubprocVecEnv` starts them with
 ``forkserver`` (a clean process, not a fork of one holding torch threads), each building its
-own `MetaControlEnv`. Scenes: each (re)start seeds the environments from (seed, episodes
+own `MetaControlEnv`; with ``executor="ray"`` they are Ray actors (`ray_vec_env.RayVecEnv`), the
+same training on a cluster. Scenes: each (re)start seeds the environments from (seed, episodes
 so far), so a resumed run does not replay the scenes it has already seen. A run stops at
 ``episodes`` finished episodes (or ``max_steps`` steps); an episode cut off by the stop is not
 logged, and a resumed run starts new episodes.
@@ -138,6 +139,8 @@ class TrainConfig:
     batch_size: int | None = None
     max_steps: int | None = None  # stop once the model has taken this many steps in all (tests, smoke runs)
     std_every: int | None = None  # episodes per 0.05 step of the std (None: the paper's 5,000, or the checkpoint's)
+    executor: str = "local"  # "ray": the environments are Ray actors (learning.ray_vec_env), on `address` or a local instance
+    address: str | None = None
 
     @property
     def folder(self) -> Path:
@@ -273,8 +276,14 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
     folder.mkdir(parents=True, exist_ok=True)
     done0 = len(rows)
     factory = _EnvFactory(config.variant, fixed, config.setup)
-    vec = DummyVecEnv([factory]) if config.workers == 1 else \
-        SubprocVecEnv([factory] * config.workers, start_method="forkserver")
+    if config.executor == "ray":
+        from .ray_vec_env import RayVecEnv
+
+        vec = RayVecEnv([factory] * config.workers, config.address)
+    elif config.workers == 1:
+        vec = DummyVecEnv([factory])
+    else:
+        vec = SubprocVecEnv([factory] * config.workers, start_method="forkserver")
     env_seed = int(np.random.SeedSequence([config.seed, done0]).generate_state(1)[0] % 2**31)
     overrides = {k: v for k, v in (("n_steps", config.n_steps), ("batch_size", config.batch_size)) if v is not None}
     try:
