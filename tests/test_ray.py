@@ -123,3 +123,34 @@ def test_training_on_ray_actors_resumes_a_local_checkpoint_and_trains_the_same(t
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_time"} for r in rows]  # noqa: E731
     assert strip(read_log(local / "episodes.parquet")) == strip(read_log(mixed / "episodes.parquet"))
+
+
+@pytest.mark.slow
+def test_killing_the_driver_of_a_ray_run_loses_and_duplicates_no_trial(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    n = 6
+    cmd = [sys.executable, "-m", "dgbench.cli", "run", "--agent", "fixed", "--param", "look_ahead=2", "--param",
+           "time_budget=0.2", "--setup", SETUP, "--trials", str(n), "--workers", "2", "--executor", "ray",
+           "--out", str(tmp_path / "ray")]
+    repo = Path(__file__).resolve().parent.parent
+    proc = subprocess.Popen(cmd, cwd=repo, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    parts = tmp_path / "ray" / SETUP / "fixed_look_ahead=2_time_budget=0.2.parts"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and not (parts.exists() and any(parts.glob("*.trials.parquet"))):
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)  # the driver only: its Ray instance is left to notice
+    proc.wait()
+    assert parts.exists(), "the run should have stored something before it was killed"
+    done = subprocess.run(cmd, cwd=repo, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    spec = RunSpec(SETUP, prepare_agent("fixed", FAST))
+    run(spec, n, str(tmp_path / "local"), LocalPool(2))
+    trials, iterations = _rows(tmp_path / "ray", spec.agent_label)
+    assert [t["trial_id"] for t in trials] == list(range(n))
+    assert (trials, iterations) == _rows(tmp_path / "local", spec.agent_label)
