@@ -18,8 +18,9 @@ import math
 import sys
 from pathlib import Path
 
-import dgbench  # noqa: F401  first: it pins the numerics before numpy loads (dgbench/numerics.py)
 import numpy as np
+
+import dgbench  # noqa: F401  first: it pins the numerics before numpy loads (dgbench/numerics.py)
 
 
 def main(argv=None) -> int:
