@@ -176,10 +176,12 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
 
         pool = RayPool(workers, address)
         try:
+            pool.connect()
             workers = workers or pool.cluster_cpus()
         except RayUnavailable as e:
             _fail(str(e))
-        where = f"Ray cluster {address or '(local instance)'}" + (f", dashboard {pool.dashboard_url}" if pool.dashboard_url else "")
+        dashboard = pool.dashboard_url and (pool.dashboard_url if "://" in pool.dashboard_url else f"http://{pool.dashboard_url}")
+        where = f"Ray cluster {address or '(local instance)'}" + (f", dashboard {dashboard}" if dashboard else "")
         console.print(f"[bold]{where}[/]: {pool.cluster_cpus()} CPUs")
     else:
         workers = workers or os.cpu_count() or 1
