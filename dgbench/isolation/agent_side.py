@@ -35,7 +35,7 @@ from ..agent import (
     ToolsUnavailable,
     sanitize,
 )
-from .confine import confine
+from .confine import confine, die_with_parent
 from .wire import Channel, WireError
 
 _RAISABLE = {e.__name__: e for e in (ValueError, TypeError, ToolsUnavailable, RuntimeError)}
@@ -78,6 +78,7 @@ def main(argv: list[str]) -> int:
         if pid == 0:
             sock.close()
             os.setpgid(0, 0)  # its own group, which the host kills at the episode's end
+            die_with_parent()  # a fork does not inherit the zygote's death signal
             signal.signal(signal.SIGCHLD, signal.SIG_DFL)
             code = 0
             try:

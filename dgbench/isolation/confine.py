@@ -67,6 +67,12 @@ def _libc():
     return libc
 
 
+def die_with_parent() -> None:
+    """Linux: this process gets SIGKILL when its parent dies (``PR_SET_PDEATHSIG``; a no-op elsewhere)."""
+    if sys.platform.startswith("linux"):
+        _libc().prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+
+
 def confine(scratch: Path, memory_bytes: int, cpu_seconds: int) -> Confinement:
     """Confines this process (and what it forks) for good; call before loading the agent."""
     out = Confinement()
@@ -78,7 +84,7 @@ def confine(scratch: Path, memory_bytes: int, cpu_seconds: int) -> Confinement:
         os.setsid()
     except OSError:
         pass  # already a session leader
-    libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    die_with_parent()
     out.enforced.append("own session; dies with its parent")
     resource.setrlimit(resource.RLIMIT_AS, (memory_bytes, memory_bytes))
     resource.setrlimit(resource.RLIMIT_CPU, (cpu_seconds, cpu_seconds))
