@@ -13,12 +13,15 @@ from .params import MetaParams
 class Agent(ABC):
     """Base class of dgbench agents (a plain class with the same methods and ``name`` works too).
 
-    Lifecycle, in one process: ``__init__(**params)`` once (keyword parameters, from
-    ``--param k=v``); per episode ``reset(info)`` then ``act(obs)`` once per iteration;
+    Lifecycle: ``__init__(**params)`` once per worker (keyword parameters, from
+    ``--param k=v``); per episode ``reset(info)`` then ``act(obs)`` once per iteration, in a
+    process forked for that episode (so each episode starts from the agent as built);
     ``close()`` once at the end. ``act`` must return a `MetaParams`; what is out of range
     is clipped and counted, what is not finite is an error (see `dgbench.agent.sanitize`).
-    The time ``act`` takes, and every tool it calls through ``obs.tools``, is charged to
-    the episode clock.
+    Every tool called through ``obs.tools`` is charged to the episode clock, and so is each
+    decision: the virtual clock charges it a constant, and `dgbench run` holds the agent's own
+    computation to an allowance per decision (docs/sandbox.md); the wall clock charges the
+    measured time.
     """
 
     name: ClassVar[str] = ""
