@@ -277,6 +277,9 @@ def _serve(spec: RunSpec, conn, core: int | None = None) -> None:
         except EOFError:  # the driver is gone
             return
         if trial_id is None:
+            close = getattr(_WORKER.agent if _WORKER is not None else None, "close", None)
+            if callable(close):  # an in-process agent's end (a sandboxed one's process closes its own)
+                close()
             return
         try:
             conn.send(("done", run_trial(trial_id)))

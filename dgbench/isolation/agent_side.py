@@ -71,8 +71,9 @@ def main(argv: list[str]) -> int:
         try:
             _, fds, _, _ = socket.recv_fds(sock, 16, 1)
         except OSError:
-            return 0
+            fds = []
         if not fds:  # the host closed: the run is over
+            _close(agent)
             return 0
         pid = os.fork()
         if pid == 0:
@@ -181,6 +182,15 @@ def _serve_episode(agent, name: str, channel: Channel) -> None:
             channel.send_json({"op": "rejected", "message": str(e.message)})
             continue
         channel.send_json({"op": "action", "look_ahead": float(raw.look_ahead), "time_budget": float(raw.time_budget)})
+
+
+def _close(agent) -> None:
+    close = getattr(agent, "close", None)
+    if callable(close):
+        try:
+            close()
+        except Exception:  # noqa: BLE001  (the run is over; nothing to report it to)
+            pass
 
 
 def _raised(call: str, e: BaseException) -> str:
