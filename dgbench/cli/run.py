@@ -68,18 +68,22 @@ def list_agents_cmd() -> None:
     """Every registered agent (built-ins and installed plugins), with where it comes from."""
     from rich.markup import escape
 
-    from ..plugins import agent_parameters, list_agents
+    from ..agent import AgentError
+    from ..isolation.host import list_isolated
+    from ..isolation.wire import WireError
 
+    try:
+        rows = list_isolated()  # the agents load in a confined process, not here (docs/sandbox.md)
+    except (AgentError, WireError) as e:
+        _fail(f"listing the agents failed: {e}")
     table = Table(title="dgbench agents (entry-point group dgbench.agents; or --agent path/to/file.py:Class)")
     for col in ("agent", "parameters", "reads by default", "from"):
         table.add_column(col)
-    for a in list_agents():
-        if a.cls is None:
-            table.add_row(a.name, "", "", f"[red]cannot load: {escape(str(a.error))}[/]")
+    for a in rows:
+        if a["error"]:
+            table.add_row(escape(a["name"]), "", "", f"[red]cannot load: {escape(a['error'])}[/]")
         else:
-            reads = getattr(a.cls, "reads", None)
-            table.add_row(a.name, ", ".join(str(p) for p in agent_parameters(a.cls)) or "-",
-                          escape(reads() if callable(reads) else ""), a.origin)
+            table.add_row(escape(a["name"]), escape(", ".join(a["parameters"]) or "-"), escape(a["reads"]), escape(a["origin"]))
     console.print(table)
 
 

@@ -53,6 +53,9 @@ def main(argv: list[str]) -> int:
 
     limits = {"enforced": confined.enforced, "skipped": confined.skipped}
     try:
+        if config["mode"] == "list":
+            control.send_json({"op": "listed", "agents": _listing(plugins), **limits})
+            return 0
         if config["mode"] == "prepare":
             chosen = plugins.prepare_agent(config["spec"], config["params"], check=True)
             control.send_json({"op": "prepared", "name": chosen.name, "params": [list(p) for p in chosen.params],
@@ -89,6 +92,22 @@ def main(argv: list[str]) -> int:
             os._exit(code)
         os.close(fds[0])
         control.send_json({"op": "forked", "pid": pid})
+
+
+def _listing(plugins) -> list[dict]:
+    """What ``dgbench list-agents`` shows of every registered agent, as plain data."""
+    rows = []
+    for a in plugins.list_agents():
+        row = {"name": a.name, "origin": a.origin, "error": a.error, "parameters": [], "reads": ""}
+        if a.cls is not None:
+            try:
+                row["parameters"] = [str(p) for p in plugins.agent_parameters(a.cls)]
+                reads = getattr(a.cls, "reads", None)
+                row["reads"] = str(reads()) if callable(reads) else ""
+            except Exception as e:  # noqa: BLE001  (one broken agent does not hide the others)
+                row["error"] = f"{type(e).__name__}: {e}"
+        rows.append(row)
+    return rows
 
 
 class _RemoteTools(Tools):

@@ -72,6 +72,26 @@ def prepare(spec: str, params: dict, limits: Limits = Limits()) -> AgentSpec:
     return AgentSpec(spec, text(reply, "name", 200), tuple(sorted(pairs)), text(reply, "origin", 500), static_identity(spec))
 
 
+def list_isolated(limits: Limits = Limits()) -> list[dict]:
+    """`plugins.list_agents` as plain rows (name, parameters, reads, origin, error), loaded only in a
+    confined process of its own: listing installed plugins runs none of their code here."""
+    with _Started({"mode": "list", "spec": "list-agents", "params": {}}, limits) as started:
+        reply = started.reply
+    rows = reply.get("agents")
+    if reply["op"] != "listed" or not isinstance(rows, list):
+        raise WireError(f"unexpected answer to list: {reply.get('op')!r}")
+    out = []
+    for r in rows:
+        if not isinstance(r, dict):
+            raise WireError("a malformed row in the agent list")
+        params = r.get("parameters")
+        out.append({"name": text(r, "name", 200), "origin": text(r, "origin", 500),
+                    "error": text(r, "error") if isinstance(r.get("error"), str) else None,
+                    "parameters": [str(p)[:200] for p in params] if isinstance(params, list) else [],
+                    "reads": text(r, "reads", 500) if isinstance(r.get("reads"), str) else ""})
+    return out
+
+
 class _Started:
     """The agent's process started with `config`, its first answer read (AgentError if it names one)."""
 
