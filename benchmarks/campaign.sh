@@ -20,6 +20,12 @@
 #   obstacles   grid_search and random on blocks_0 ... blocks_9, 500 trials each (needs refine)
 #   fig5        around the tuned pair on blocks_3_6 and cluttered_household, 300 trials a point
 #   score       LEADERBOARD.md and its figure
+# The trained meta-controllers (the issue "Trained meta-controllers at 0.3.0"), with a compressed std
+# schedule (STD_EVERY episodes per 0.05 step, default 500: 15,000 episodes, 2.6 h on 2 cores each):
+#   train_tl, train_t, train_l   dgbench train mc, resumable (t and l need refine's tuned pair)
+#   export      each variant's checkpoint, slim, to dgbench/data/mc/<variant>.zip (what the agents load)
+#   mc_table    mc_tl, mc_t, mc_l x 4 setups x 2,000 trials (needs export, from a worktree made after it,
+#               so that the agents load the shipped checkpoints by default and their names carry no path)
 set -euo pipefail
 MAIN=${MAIN:?set MAIN to the main checkout (outputs go there)}
 W=${WORKERS:-2}
@@ -70,6 +76,27 @@ step_fig5() {
       --figure "$MAIN/docs/fig5_$s.png" --with "$MAIN/results"
   done
 }
+STD_EVERY=${STD_EVERY:-500}
+MC_EPISODES=${MC_EPISODES:-$((30 * STD_EVERY))}  # the paper's 150,000 at its 5,000, in proportion
+train_variant() {
+  dg train mc --variant "$1" --episodes "$MC_EPISODES" --workers "$W" --std-every "$STD_EVERY" \
+    --out "$MAIN/results/training/mc_$1/seed_0"
+}
+step_train_tl() { train_variant tl; }
+step_train_t() { train_variant t; }
+step_train_l() { train_variant l; }
+step_export() {
+  for v in tl t l; do
+    dg train export-mc --checkpoint "$MAIN/results/training/mc_$v/seed_0/checkpoint.zip" --out "$MAIN/dgbench/data/mc/$v.zip"
+  done
+}
+step_mc_table() {
+  for a in mc_tl mc_t mc_l; do
+    for s in blocks_3_6 blocks_7_9 household cluttered_household; do
+      dg run --agent "$a" --setup "$s" --trials 2000 --iterations sample --workers "$W" --out "$MAIN/results"
+    done
+  done
+}
 step_score() {
   (cd "$MAIN" && dg score --results results --leaderboard LEADERBOARD.md --against grid_search)
 }
@@ -77,7 +104,7 @@ step_score() {
 commit() {
   # Only the small outputs: trial tables, run records, summaries, figures, tuned files.
   cd "$MAIN"
-  local paths=(results docs dgbench/data/tuned LEADERBOARD.md leaderboard.png)
+  local paths=(results docs dgbench/data/tuned dgbench/data/mc LEADERBOARD.md leaderboard.png)
   git add -- "${paths[@]}" 2>/dev/null || true
   for _ in 1 2 3; do
     if git diff --cached --quiet -- "${paths[@]}"; then return 0; fi
@@ -91,7 +118,7 @@ for step in "$@"; do
   case "$step" in
     commit) (commit) ;;
     watch) watch ;;
-    grid|refine|bo|table|obstacles|fig5|score) echo "== $step ($(date -u +%H:%M) UTC)"; "step_$step" ;;
+    grid|refine|bo|table|obstacles|fig5|score|train_tl|train_t|train_l|export|mc_table) echo "== $step ($(date -u +%H:%M) UTC)"; "step_$step" ;;
     *) echo "unknown step $step" >&2; exit 2 ;;
   esac
 done
