@@ -1,11 +1,12 @@
 """How far dgbench's three forward kinematics agree (the house issue's last duplicate).
 
-The arm's frames are computed three times: `collision.sphere_kernel.frame_stack` (numba, the
-compiled collision kernel), `collision.broad_phase._stack` (numpy/math, the numpy broad phase for
-undecided configurations) and `kinematics.fk_tool0` (numpy, the IK's and the robot's pose). They
-are the same formulas in different operation orders, so they agree to rounding, not bit for bit;
-unifying them would change collision decisions at the margin, hence rows, hence the benchmark
-version. This counts the configurations where they differ and by how much.
+The arm's frames were computed three times: `collision.sphere_kernel.frame_stack` (numba, the
+compiled collision kernel), the numpy broad phase's own copy of the same chain (for undecided
+configurations) and `kinematics.fk_tool0` / `link_frames` (numpy, the IK's and the robot's pose).
+This benchmark showed the first two bit-identical on 200,000 configurations (commit 53a2bf7), so
+the broad phase now calls the kernel's. The kinematics' chain is another model (from the URDF's
+origins composed as matrices) and differs by rounding; merging it would change collision decisions
+at the margin, hence rows, hence the benchmark version. This counts where and by how much.
 
     python benchmarks/fk_agreement.py --configs 200000 --json results/bench/fk_agreement.json
 """
@@ -30,7 +31,6 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
 
-    from dgbench.collision.broad_phase import _stack
     from dgbench.collision.sphere_kernel import CONSTANTS, frame_stack
     from dgbench.kinematics import fk_tool0
 
@@ -40,9 +40,6 @@ def main(argv=None) -> int:
     for i in range(args.configs):
         frame_stack(q[i], CONSTANTS, F)
         kernel[i] = F
-    numpy_stack = np.stack([np.broadcast_to(np.asarray(v, dtype=np.float64), (args.configs,))
-                            for v in _stack(q.T, np.cos, np.sin)], axis=1).reshape(args.configs, 25, 4)
-    d = np.abs(kernel - numpy_stack).reshape(args.configs, -1).max(axis=1)
     # tool0 in the base frame from the kinematics, against the stack's: its tool0 pose in S brought
     # back by the base's pose in S (a turn about z, no translation).
     R_base, tool0_S = kernel[:, 0:3, :3], kernel[:, 21:24, :]
@@ -51,15 +48,11 @@ def main(argv=None) -> int:
     report = {
         "command": "benchmarks/fk_agreement.py " + " ".join(argv if argv is not None else sys.argv[1:]),
         "configs": args.configs,
-        "kernel_vs_numpy_differ": int((d > 0).sum()),
-        "kernel_vs_numpy_max_abs": float(d.max()),
         "kinematics_vs_kernel_tool0_differ": int((k > 0).sum()),
         "kinematics_vs_kernel_tool0_max_abs": float(k.max()),
         "kinematics_vs_kernel_tool0_median_abs": float(np.median(k)),
     }
-    print(f"{args.configs:,} random configurations: the numba and numpy frame stacks differ in "
-          f"{report['kernel_vs_numpy_differ']:,} ({report['kernel_vs_numpy_differ'] / args.configs:.1%}), by at most "
-          f"{report['kernel_vs_numpy_max_abs']:.2e} (m or rotation entries); kinematics.fk_tool0 and the kernel's tool0 "
+    print(f"{args.configs:,} random configurations: kinematics.fk_tool0 and the kernel's tool0 "
           f"differ in {report['kinematics_vs_kernel_tool0_differ']:,}, by at most "
           f"{report['kinematics_vs_kernel_tool0_max_abs']:.2e} (median {report['kinematics_vs_kernel_tool0_median_abs']:.2e})")
     if args.json:

@@ -21,9 +21,15 @@ from dgbench.sim.robot import _collision_vertices
 def _frames(q) -> np.ndarray:
     """(N, 8, 4, 4) poses of bp.FRAMES in the base frame for q (N, 6), from the broad phase's own
     closed-form chain (what its kernels compute), to compare with kinematics.link_frames."""
+    from dgbench.collision.sphere_kernel import CONSTANTS, frame_stack
+
     q = np.asarray(q, dtype=float).reshape(-1, 6)
     n = len(q)
-    S = np.moveaxis(np.array(bp._chain(q.T, np.cos, np.sin)).reshape(7, 3, 4, n), -1, 0)
+    S = np.empty((n, 7, 3, 4))
+    F = np.empty((25, 4))
+    for i in range(n):
+        frame_stack(q[i], CONSTANTS, F)
+        S[i] = F[3:24].reshape(7, 3, 4)
     out = np.zeros((n, 8, 4, 4))
     out[:, 0] = np.eye(4)
     out[:, 1:, :3] = np.einsum("nij,nfjk->nfik", bp._rz(q[:, 0]), S)

@@ -33,12 +33,12 @@ every moving link against a box, a cylinder and a trapezoid, in random poses and
 at exact gaps of 0 to 10 mm: the reported distance was never below the exact gap minus
 1.000 mm (the link's margin), and contacts were reported only for gaps under 1 mm (GJK's
 distance comes from points on the shapes, so it can overestimate, not underestimate, beyond
-the margins). PyBullet's link poses are single precision: they differ from the numpy forward
-kinematics by under 1e-6 m. So a link-obstacle pair touches only when closer than 1 mm, a
+the margins). PyBullet's link poses are single precision: they differ from the closed-form
+chain by under 1e-6 m. So a link-obstacle pair touches only when closer than 1 mm, a
 self pair when closer than 2 mm. ``MARGIN`` = 2 mm per link doubles that (1 mm to spare per
 link, 1000 times the pose error); much more would lose the close self pairs above.
 
-Certificates, per configuration (link frames from numpy forward kinematics):
+Certificates, per configuration (link frames from the closed-form chain, `sphere_kernel.frame_stack`):
 
 - ground: a table frame is above z = 0 when its table says so; another ground link when
   its spheres are (the ground is one more obstacle, a box under z = 0). Otherwise
@@ -63,7 +63,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..kinematics import A2, A3, D1, D5, D6, JOINT_ORIGINS, LINK_NAMES, TOOL0_ORIGIN, _rpy_matrix
+from ..kinematics import A3, D5, JOINT_ORIGINS, LINK_NAMES, TOOL0_ORIGIN, _rpy_matrix
 from ..scenario.obstacle import Obstacle
 from . import sphere_kernel
 
@@ -327,48 +327,9 @@ def _ball(points: np.ndarray, iterations: int = 64, sample: int = 4096) -> tuple
 
 # --------------------------------------------------------------------------- kinematics
 
-# The arm's chain (:data:`dgbench.kinematics.JOINT_ORIGINS`) in closed form: in the frame S,
-# the base frame turned by q1 about z, joints 2 to 4 turn about y and stay in one plane.
+# In the frame S (the base frame turned by q1 about z) joints 2 to 4 turn about y and stay in
+# one plane; the chain's closed form is `sphere_kernel.frame_stack`, used by both paths.
 _H = JOINT_ORIGINS[1][1][1]  # the URDF's pi/2
-_SH, _EO, _W1 = JOINT_ORIGINS[1][0][1], -JOINT_ORIGINS[2][0][1], JOINT_ORIGINS[4][0][1]
-_T11, _T12, _T21, _T22 = (float(x) for x in _rpy_matrix(*TOOL0_ORIGIN)[1:3, 1:3].ravel())
-
-
-def _chain(q, cos, sin) -> list:
-    """Row-major 3x4 poses in S of the 7 moving frames (:data:`FRAMES` [1:]), flattened.
-
-    Works on floats (``math``) and on arrays of configurations (``numpy``) alike.
-    """
-    a2 = _H + q[1]
-    a3 = a2 + q[2]
-    a4 = a3 + _H + q[3]
-    c2, s2, c3, s3, c4, s4 = cos(a2), sin(a2), cos(a3), sin(a3), cos(a4), sin(a4)
-    c5, s5, c6, s6 = cos(q[4]), sin(q[4]), cos(q[5]), sin(q[5])
-    z = 0.0 * c2
-    o = z + 1.0
-    x3, y3, z3 = A2 * s2, z + (_SH - _EO), D1 + A2 * c2
-    x4, z4 = x3 + A3 * s3, z3 + A3 * c3
-    y5 = y3 + _W1
-    x6, z6 = x4 + D5 * s4, z4 + D5 * c4
-    # wrist_2: Ry(a4) Rz(q5); wrist_3: that times Ry(q6) (its middle column unchanged)
-    r00, r01, r02 = c4 * c5, -c4 * s5, s4
-    r10, r11 = s5, c5
-    r20, r21, r22 = -s4 * c5, s4 * s5, c4
-    m00, m10, m20 = r00 * c6 - r02 * s6, r10 * c6, r20 * c6 - r22 * s6
-    m02, m12, m22 = r00 * s6 + r02 * c6, r10 * s6, r20 * s6 + r22 * c6
-    # tool0: wrist_3 times its fixed rotation about x
-    n01, n02 = r01 * _T11 + m02 * _T21, r01 * _T12 + m02 * _T22
-    n11, n12 = r11 * _T11 + m12 * _T21, r11 * _T12 + m12 * _T22
-    n21, n22 = r21 * _T11 + m22 * _T21, r21 * _T12 + m22 * _T22
-    return [
-        o, z, z, z, z, o, z, z, z, z, o, z + D1,  # shoulder_link
-        c2, z, s2, z, z, o, z, z + _SH, -s2, z, c2, z + D1,  # upper_arm_link
-        c3, z, s3, x3, z, o, z, y3, -s3, z, c3, z3,  # forearm_link
-        c4, z, s4, x4, z, o, z, y3, -s4, z, c4, z4,  # wrist_1_link
-        r00, r01, r02, x4, r10, r11, z, y5, r20, r21, r22, z4,  # wrist_2_link
-        m00, r01, m02, x6, m10, r11, m12, y5, m20, r21, m22, z6,  # wrist_3_link
-        m00, n01, n02, x6 + D6 * r01, m10, n11, n12, y5 + D6 * r11, m20, n21, n22, z6 + D6 * r21,  # tool0
-    ]  # fmt: skip
 
 
 def _rz(q1: np.ndarray) -> np.ndarray:
@@ -458,15 +419,6 @@ def _index(idx: np.ndarray) -> slice | np.ndarray:
 def _reduce_or(near: np.ndarray, starts: np.ndarray) -> np.ndarray:
     """Per group of consecutive entries (last axis, groups beginning at ``starts``): any."""
     return np.logical_or.reduceat(near, starts, axis=-1) if near.shape[-1] else near
-
-
-def _stack(q, cos, sin) -> list:
-    """The 8 carrier frames' 3x4 poses in S, flattened, then a row (0, 0, 0, 1): 100 entries
-    (floats, or arrays for several configurations)."""
-    c, s = cos(q[0]), sin(q[0])
-    z = 0.0 * c
-    o = z + 1.0
-    return [c, s, z, z, -s, c, z, z, z, z, o, z, *_chain(q, cos, sin), z, z, z, o]
 
 
 _DEEP = 100.0  # m: half extent of the box under z = 0 that stands for the ground
@@ -657,7 +609,8 @@ class BroadPhase:
     def _frames(self, q) -> tuple[np.ndarray, np.ndarray]:
         """Frame stack (25, 4) in S (rows 3f..3f+2: frame f; last: (0, 0, 0, 1)) and the
         homogeneous sphere centres (4, S) in S, for one configuration (6 floats)."""
-        F = np.array(_stack(q, math.cos, math.sin)).reshape(25, 4)
+        F = np.empty((25, 4))
+        sphere_kernel.frame_stack(np.asarray(q, dtype=np.float64), sphere_kernel.CONSTANTS, F)  # the kernel's own
         return F, (F @ self._centre_h).take(self._pick)
 
     @staticmethod

@@ -38,8 +38,9 @@ TABLE_SIZE = 4096  # as broad_phase._TABLE_SIZE
 
 @njit(cache=True, nogil=True)
 def frame_stack(q, k, F):
-    """Fill F (25, 4) with broad_phase._stack(q): the 8 carrier frames' 3x4 poses in S, then
-    the row (0, 0, 0, 1). Same formulas, same order of operations."""
+    """Fill F (25, 4) with the 8 carrier frames' 3x4 poses in S (the base frame turned by q1),
+    then the row (0, 0, 0, 1): the arm's chain in closed form, for the kernel and for
+    `broad_phase.BroadPhase`'s numpy path alike."""
     H, SH, EO, W1, T11, T12, T21, T22, a2c, a3c, d1, d5, d6 = k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8], k[9], k[10], k[11], k[12]
     c1, s1 = math.cos(q[0]), math.sin(q[0])
     a2 = H + q[1]
