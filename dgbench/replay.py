@@ -37,10 +37,12 @@ class ReplayOptions:
     every: int = 2  # render every n-th camera frame (16 Hz / n)
     last_hold: float = 1.5  # s the last frame stays on screen
     distance: float = 1.7  # m from the camera to the scene's centre (dgbench show: 2.3)
+    stills: int = 0  # also a PNG strip of this many frames, evenly spaced (the last is the outcome's)
 
     def __post_init__(self):
-        if self.width < 64 or self.height < 48 or self.every < 1:
-            raise ValueError(f"replay size {self.width}x{self.height} (at least 64x48) and every={self.every} (at least 1)")
+        if self.width < 64 or self.height < 48 or self.every < 1 or not 0 <= self.stills <= 12:
+            raise ValueError(f"replay size {self.width}x{self.height} (at least 64x48), every={self.every} (at least 1) "
+                             f"and stills={self.stills} (0 to 12)")
 
 
 @dataclass(frozen=True)
@@ -131,7 +133,29 @@ def _replay_child(w, trial_id: int, agent, out: str, options: ReplayOptions):
     if recorder.frames:  # the world is closed by now: the outcome goes onto the last picture
         recorder.frames.append(_stamp(recorder.frames[-1], ending))
     _write_gif(recorder.frames, Path(out), options)
+    if options.stills:
+        _write_stills(recorder.frames, stills_path(Path(out)), options.stills)
     return result
+
+
+def stills_path(gif: Path) -> Path:
+    """Where a replay's strip of stills goes: beside the GIF, ``<name>_stills.png``."""
+    return gif.with_name(gif.stem + "_stills.png")
+
+
+def _write_stills(frames: list, out: Path, k: int) -> None:
+    """``k`` frames evenly spaced from the first to the last, side by side in one PNG."""
+    from PIL import Image
+
+    k = min(k, len(frames))
+    picks = [frames[round(i * (len(frames) - 1) / max(k - 1, 1))] for i in range(k)]
+    w, h = picks[0].size
+    strip = Image.new("RGB", (w * k, h), (255, 255, 255))
+    for i, img in enumerate(picks):
+        strip.paste(img.convert("RGB"), (i * w, 0))
+    tmp = out.with_name(out.name + ".tmp")
+    strip.save(tmp, format="PNG", optimize=True)
+    tmp.replace(out)
 
 
 def _stamp(img, text: str):

@@ -25,12 +25,14 @@ def stored(tmp_path_factory):
 
 def test_a_replay_renders_every_other_frame_of_the_stored_trial(stored, tmp_path):
     row = pq.read_table(stored).to_pylist()[0]
-    result = replay(stored, 0, tmp_path / "e.gif", ReplayOptions(160, 120, every=2))
+    result = replay(stored, 0, tmp_path / "e.gif", ReplayOptions(160, 120, every=2, stills=4))
     frames = int(row["episode_time"] * 16) // 2 + 1  # 16 Hz frames from t = 0, every other, and the outcome
     assert abs(result.frames - (frames + 1)) <= 1, (result.frames, frames)
     with Image.open(result.path) as gif:
         assert gif.size == (160, 120)
     assert result.trial["trial_id"] == 0
+    with Image.open(tmp_path / "e_stills.png") as strip:  # the scene at 4 moments, the outcome's last
+        assert strip.size == (4 * 160, 120)
 
 
 def test_a_replay_that_does_not_reproduce_the_stored_row_is_refused(stored, tmp_path):

@@ -159,7 +159,9 @@ def trace(runs, trial_id, out) -> None:
 @click.option("--size", type=(int, int), default=(480, 360), show_default=True, help="Width and height in pixels.")
 @click.option("--every", type=click.IntRange(min=1), default=2, show_default=True,
               help="Render every n-th camera frame (16 Hz / n; the GIF plays in simulated time).")
-def replay(run, trial_id, out, size, every) -> None:
+@click.option("--stills", type=click.IntRange(min=0, max=12), default=0, show_default=True,
+              help="Also write <out>_stills.png: this many frames evenly spaced, side by side (the scene at a few iterations).")
+def replay(run, trial_id, out, size, every, stills) -> None:
     """Reruns one trial of a run headless and renders it as a GIF: the scene, the predicted pose,
     the planned path and the meta-parameters of each iteration.
 
@@ -170,7 +172,7 @@ def replay(run, trial_id, out, size, every) -> None:
     from ..results.store import ResultsError
 
     try:
-        options = ReplayOptions(size[0], size[1], every)
+        options = ReplayOptions(size[0], size[1], every, stills=stills)
     except ValueError as e:
         _fail(str(e))
     if out is None:
@@ -187,3 +189,7 @@ def replay(run, trial_id, out, size, every) -> None:
                   + "; the rerun's trial row equals the stored one")
     console.print(f"wrote {result.path} ({result.frames} frames, {result.path.stat().st_size / 1e6:.2f} MB, "
                   f"{time.perf_counter() - t0:.0f} s)")
+    if stills:
+        from ..replay import stills_path
+
+        console.print(f"wrote {stills_path(result.path)} ({stills} frames side by side)")
