@@ -277,8 +277,10 @@ def _serve(spec: RunSpec, conn, core: int | None = None) -> None:
         except EOFError:  # the driver is gone
             return
         if trial_id is None:
+            if _WORKER is not None and _WORKER.host is not None:
+                _WORKER.host.close()  # its process closes the agent; its scratch folder goes
             close = getattr(_WORKER.agent if _WORKER is not None else None, "close", None)
-            if callable(close):  # an in-process agent's end (a sandboxed one's process closes its own)
+            if callable(close):  # an in-process agent's end
                 close()
             return
         try:
