@@ -313,13 +313,13 @@ class LocalPool:
         deaths: dict[int, int] = {}
         slots: dict[object, list] = {}  # conn -> [process, trial in flight or None]
 
-        cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        cores = _cores_by_load() if spec.agent_process == "sandbox" else []
         pinned: dict[object, int] = {}  # conn -> the core its worker is pinned to
 
         def start() -> None:
             mine, theirs = ctx.Pipe()
-            # The least used core (one each while there are as many workers as cores).
-            core = min(cores, key=lambda c: (list(pinned.values()).count(c), c)) if cores else None
+            # The core with the fewest of our workers, the idlest first (another run may hold some).
+            core = min(cores, key=lambda c: (list(pinned.values()).count(c), cores.index(c))) if cores else None
             proc = ctx.Process(target=_serve, args=(spec, theirs, core), daemon=True)
             proc.start()
             theirs.close()
@@ -385,6 +385,35 @@ class LocalPool:
 
         seed = load_setup(spec.setup, spec.scenarios_dir).trials[trial_id].seed
         return _error_row(spec, trial_id, seed, f"worker process died {times} times running this trial (last: {how})")
+
+
+def _cores_by_load(sample: float = 0.1) -> list[int]:
+    """The cores this process may use, the idlest first (busy share over ``sample`` s, from
+    /proc/stat), so that sandboxed workers pinned to one core each avoid those another job keeps
+    busy; in index order where that cannot be read."""
+    try:
+        allowed = sorted(os.sched_getaffinity(0))
+    except AttributeError:
+        return []
+
+    def busy() -> dict[int, tuple[int, int]]:
+        out = {}
+        with open("/proc/stat") as f:
+            for line in f:
+                name, *ticks = line.split()
+                if name.startswith("cpu") and name[3:].isdigit():
+                    v = [int(x) for x in ticks]
+                    out[int(name[3:])] = (sum(v) - v[3] - (v[4] if len(v) > 4 else 0), sum(v))  # not idle/iowait, all
+        return out
+
+    try:
+        a = busy()
+        time.sleep(sample)
+        b = busy()
+    except (OSError, ValueError, IndexError):
+        return allowed
+    share = {c: (b[c][0] - a[c][0]) / max(b[c][1] - a[c][1], 1) for c in allowed if c in a and c in b}
+    return sorted(allowed, key=lambda c: (round(share.get(c, 0.0), 1), c))
 
 
 def _death(exitcode: int | None) -> str:
