@@ -1,8 +1,10 @@
 """Running an agent on a setup's frozen trials: worker processes, forked episodes, resumable.
 
-Each worker is a fresh (spawned) interpreter that loads the simulator, the grasps and the
-agent once; every trial then runs in a child forked from it, whose first act is to seed
-OMPL's process-global generator from the trial's seed. That makes a trial's rows depend on
+Each worker is a fresh (spawned) interpreter that loads the simulator and the grasps once,
+and the agent: by default in a confined process of its own (`dgbench.isolation`: the worker,
+its episodes and that process then share one core), with ``agent_process="none"`` in the
+worker itself. Every trial then runs in a child forked from the worker, whose first act is to
+seed OMPL's process-global generator from the trial's seed. That makes a trial's rows depend on
 the trial alone, whatever the worker count or order, and a crash inside PyBullet or the agent
 kills one child, not the run. Finished trials are appended to a crash-safe `ResultStore` in
 small batches; after kill -9 the same command skips what is stored and carries on.
