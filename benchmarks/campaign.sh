@@ -104,7 +104,10 @@ step_score() {
 commit() {
   # Only the small outputs: trial tables, run records, summaries, figures, tuned files.
   cd "$MAIN"
-  local paths=(results docs dgbench/data/tuned dgbench/data/mc LEADERBOARD.md leaderboard.png)
+  local paths=()
+  for p in results docs dgbench/data/tuned dgbench/data/mc LEADERBOARD.md leaderboard.png; do
+    [ -e "$p" ] && paths+=("$p")  # one missing path would make git add (and so the commit) do nothing
+  done
   git add -- "${paths[@]}" 2>/dev/null || true
   for _ in 1 2 3; do
     if git diff --cached --quiet -- "${paths[@]}"; then return 0; fi
