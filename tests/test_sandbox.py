@@ -65,7 +65,7 @@ def _builtin(name: str, tmp_path: Path) -> dict:
     if name == "fixed":
         return FAST
     if name == "bo":
-        return {"allow_stale": True}  # its tuned file predates 0.3.0; the rows are what is compared
+        return {"allow_stale": True}  # whatever its tuned file's version: the rows are what is compared
     if name.startswith("mc_"):
         return {"checkpoint": _actor_checkpoint(tmp_path, name[3:])}
     return {}
