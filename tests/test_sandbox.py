@@ -325,5 +325,4 @@ def test_the_driver_does_not_run_the_agents_code(tmp_path):
     assert not marker.exists()
     quiet = "from dgbench_agents.fixed import FixedAgent as Quiet\n"
     spec = _file_agent(tmp_path, quiet, "Quiet", FAST)
-    assert spec.name == "fixed" and spec.identity.startswith("_dgbench_agent_file_") and spec.identity.endswith(
-        spec.identity.rpartition("sha256:")[2]) and ".Quiet sha256:" in spec.identity
+    assert spec.name == "fixed" and spec.identity.startswith("_dgbench_agent_file_") and ".Quiet sha256:" in spec.identity

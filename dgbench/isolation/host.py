@@ -98,9 +98,8 @@ class _Started:
     def __init__(self, config: dict, limits: Limits):
         self.scratch = Path(tempfile.mkdtemp(prefix="dgbench-agent-"))
         mine, theirs = socket.socketpair()
-        env = dict(os.environ)
         self.proc = subprocess.Popen([sys.executable, "-m", "dgbench.isolation.agent_side", str(theirs.fileno())],
-                                     pass_fds=[theirs.fileno()], env=env, stdin=subprocess.DEVNULL)
+                                     pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL)
         theirs.close()
         self.sock = mine
         self.channel = Channel(mine, limits.startup_timeout)
