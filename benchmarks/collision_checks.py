@@ -93,7 +93,7 @@ def _measure(scene, qs: np.ndarray, repeat: int) -> dict:
         else:
             t_old += _time(old_fn, chunk, repeat)
             t_new += _time(scene.is_valid, chunk, repeat)
-    verdicts = [scene.broad_phase.check(q) for q in qs]
+    verdicts = [scene.broad_phase.residual(q) for q in qs]
     return {
         "n": len(qs),
         "mismatches": int(sum(a != b for a, b in zip(old_answers, new_answers))),

@@ -1,6 +1,6 @@
 """UR5 forward and closed-form inverse kinematics in the frames of the generated URDF.
 
-numpy, and numba for the closed-form IK: planners and agents' tools use it without a
+numpy and numba (the chain and the closed-form IK): planners and agents' tools use it without a
 simulator. Poses are in the URDF's frames (example-robot-data ``ur5_joint_limited_robot.urdf``), which are not
 the textbook DH frames: ``base_link`` (the world at the robot's base, z up; at q = 0 the
 arm stretches horizontally along +x) is the UR controller's / DH base frame turned by pi
@@ -11,6 +11,12 @@ tool0's z with the same orientation (x = finger closing axis, y = along the pads
 z = approach). All poses are 4x4 homogeneous matrices in ``base_link``.
 
 Joint angles are in [-pi, pi], the URDF limits of all six joints.
+
+The arm's forward kinematics is :func:`chain` (all frames, in the base frame turned by q1),
+the one the IK's check, the episode and the collision kernel use; :func:`fk_tool0` and
+:func:`fk` read it. It takes pi/2 as pi / 2, where the URDF writes 1.57079632679 (PyBullet's
+chain): 5e-12 rad, under 2e-11 m. The URDF's own chain (its joint origins composed as
+matrices) is the tests' reference (tests/kinematics_reference.py).
 """
 
 from __future__ import annotations
@@ -72,83 +78,82 @@ def _rpy_matrix(xyz, rpy) -> np.ndarray:
     return T
 
 
-def _constants() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    origins = np.stack([_rpy_matrix(xyz, rpy) for xyz, rpy, _ in JOINT_ORIGINS])
-    tool0 = _rpy_matrix(*TOOL0_ORIGIN)
-    tcp = np.eye(4)
-    tcp[2, 3] = TOOL0_TO_TCP
-    for a in (origins, tool0, tcp):
-        a.setflags(write=False)
-    return origins, tool0, tcp
+_TCP = np.eye(4)  # tool0 -> tcp
+_TCP[2, 3] = TOOL0_TO_TCP
+_TCP.setflags(write=False)
 
 
-_ORIGINS, _TOOL0, _TCP = _constants()
-_AXIS_IS_Z = np.array([axis == "z" for _, _, axis in JOINT_ORIGINS])
+HALF_PI = math.pi / 2  # the chain's; the URDF writes 1.57079632679 (_HALF_PI), 5e-12 less
+#: The frames :func:`chain` computes, in its order.
+FRAMES = ("base_link", *LINK_NAMES[:6], "tool0")
 
 
-def _joint_rotations(q: np.ndarray) -> np.ndarray:
-    """(..., 6, 4, 4) rotations about each joint's axis."""
-    c, s = np.cos(q), np.sin(q)
-    R = np.zeros(q.shape + (4, 4))
-    R[..., 3, 3] = 1.0
-    z = _AXIS_IS_Z
-    # about z: [[c,-s,0],[s,c,0],[0,0,1]]; about y: [[c,0,s],[0,1,0],[-s,0,c]]
-    R[..., 0, 0] = c
-    R[..., z, 1, 1] = c[..., z]
-    R[..., z, 0, 1] = -s[..., z]
-    R[..., z, 1, 0] = s[..., z]
-    R[..., z, 2, 2] = 1.0
-    y = ~z
-    R[..., y, 2, 2] = c[..., y]
-    R[..., y, 0, 2] = s[..., y]
-    R[..., y, 2, 0] = -s[..., y]
-    R[..., y, 1, 1] = 1.0
-    return R
+@njit(cache=True, nogil=True)
+def chain(q, F):
+    """The arm's forward kinematics, the one every part uses: fills F (25, 4) with the 3x4
+    poses of :data:`FRAMES` in S, the base frame turned by q1 about z (rows 3f..3f+2 for
+    frame f), then the row (0, 0, 0, 1).
+
+    Closed form: in S joints 2-4 turn about y in one plane, so the upper arm, forearm and
+    wrist_1 are turned by Ry(pi/2 + q2), Ry(pi/2 + q2 + q3) and Ry(beta), beta = pi + q2 + q3
+    + q4; wrist_2 by Ry(beta) Rz(q5), wrist_3 by that Ry(q6), and tool0 by that Rx(-pi/2).
+    """
+    q2, q5, q6 = q[1], q[4], q[5]
+    q23 = q2 + q[2]
+    beta = q23 + q[3] + math.pi
+    c1, s1 = math.cos(q[0]), math.sin(q[0])
+    c2, s2 = math.cos(q2), math.sin(q2)
+    c23, s23 = math.cos(q23), math.sin(q23)
+    cb, sb = math.cos(beta), math.sin(beta)
+    c5, s5, c6, s6 = math.cos(q5), math.sin(q5), math.cos(q6), math.sin(q6)
+    c5c6, c5s6 = c5 * c6, c5 * s6
+    y3 = SHOULDER_OFFSET - ELBOW_OFFSET  # the forearm's and wrist_1's y in S
+    x3, z3 = A2 * c2, D1 - A2 * s2  # the forearm's origin
+    x4, z4 = x3 + A3 * c23, z3 - A3 * s23  # wrist_1's
+    x6, z6 = x4 + D5 * sb, z4 + D5 * cb  # wrist_2's and wrist_3's
+    # tool0's axes (x, y, z) and origin
+    xs0, xs1, xs2 = cb * c5c6 - sb * s6, s5 * c6, -sb * c5c6 - cb * s6
+    ys0, ys1, ys2 = -cb * c5s6 - sb * c6, -s5 * s6, sb * c5s6 - cb * c6
+    zs0, zs1, zs2 = -cb * s5, c5, sb * s5
+    px, py, pz = x6 + D6 * zs0, D4 + D6 * c5, z6 + D6 * zs2
+    v = (
+        c1, s1, 0.0, 0.0, -s1, c1, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0,  # base_link
+        1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, D1,  # shoulder_link
+        -s2, 0.0, c2, 0.0, 0.0, 1.0, 0.0, SHOULDER_OFFSET, -c2, 0.0, -s2, D1,  # upper_arm_link
+        -s23, 0.0, c23, x3, 0.0, 1.0, 0.0, y3, -c23, 0.0, -s23, z3,  # forearm_link
+        cb, 0.0, sb, x4, 0.0, 1.0, 0.0, y3, -sb, 0.0, cb, z4,  # wrist_1_link
+        cb * c5, -cb * s5, sb, x4, s5, c5, 0.0, D4, -sb * c5, sb * s5, cb, z4,  # wrist_2_link
+        xs0, zs0, -ys0, x6, xs1, zs1, -ys1, D4, xs2, zs2, -ys2, z6,  # wrist_3_link: tool0 = it Rx(-pi/2)
+        xs0, ys0, zs0, px, xs1, ys1, zs1, py, xs2, ys2, zs2, pz,  # tool0
+        0.0, 0.0, 0.0, 1.0,
+    )  # fmt: skip
+    for i in range(100):
+        F[i // 4, i % 4] = v[i]
 
 
-def link_frames(q) -> np.ndarray:
-    """World poses of the links in :data:`LINK_NAMES`: (..., 8, 4, 4) for q of shape (..., 6)."""
-    q = np.asarray(q, dtype=float)
-    local = _ORIGINS @ _joint_rotations(q)  # (..., 6, 4, 4) parent -> child per joint
-    frames = np.empty(q.shape[:-1] + (8, 4, 4))
-    T = local[..., 0, :, :]
-    frames[..., 0, :, :] = T
-    for i in range(1, 6):
-        T = T @ local[..., i, :, :]
-        frames[..., i, :, :] = T
-    frames[..., 6, :, :] = T @ _TOOL0
-    frames[..., 7, :, :] = frames[..., 6, :, :] @ _TCP
-    return frames
+@njit(cache=True, nogil=True)
+def _tool0_rows(q, out):
+    """tool0's pose in the base frame for each row of q (n, 6), into out (n, 4, 4): :func:`chain`'s, turned by q1."""
+    F = np.empty((25, 4))
+    for r in range(q.shape[0]):
+        chain(q[r], F)
+        c1, s1 = math.cos(q[r, 0]), math.sin(q[r, 0])
+        for j in range(4):
+            a, b = F[21, j], F[22, j]
+            out[r, 0, j] = c1 * a - s1 * b
+            out[r, 1, j] = s1 * a + c1 * b
+            out[r, 2, j] = F[23, j]
+            out[r, 3, j] = 0.0
+        out[r, 3, 3] = 1.0
 
 
 def fk_tool0(q) -> np.ndarray:
-    """Pose of ``tool0`` in the base frame: (4, 4), or (..., 4, 4) for batched q.
-
-    Closed form: in the shoulder frame (the base turned by q1) joints 2-4 act in one plane
-    and wrist_1's orientation is Ry(beta), beta = pi + q2 + q3 + q4; tool0's orientation
-    there is Ry(beta) Rz(q5) Ry(q6) Rx(-pi/2).
-    """
+    """Pose of ``tool0`` in the base frame: (4, 4), or (..., 4, 4) for batched q (:func:`chain`)."""
     q = np.asarray(q, dtype=float)
-    q1, q2, q5, q6 = q[..., 0], q[..., 1], q[..., 4], q[..., 5]
-    q23 = q2 + q[..., 2]
-    beta = q23 + q[..., 3] + math.pi
-    c1, s1, c5, s5, c6, s6 = np.cos(q1), np.sin(q1), np.cos(q5), np.sin(q5), np.cos(q6), np.sin(q6)
-    cb, sb = np.cos(beta), np.sin(beta)
-    c5c6, c5s6 = c5 * c6, c5 * s6
-    # axes of tool0 in the shoulder frame (x, y, z columns) and its origin
-    xs = (cb * c5c6 - sb * s6, s5 * c6, -sb * c5c6 - cb * s6)
-    ys = (-cb * c5s6 - sb * c6, -s5 * s6, sb * c5s6 - cb * c6)
-    zs = (-cb * s5, c5, sb * s5)
-    px = A2 * np.cos(q2) + A3 * np.cos(q23) + D5 * sb + D6 * zs[0]
-    py = D4 + D6 * c5
-    pz = D1 - A2 * np.sin(q2) - A3 * np.sin(q23) + D5 * cb + D6 * zs[2]
-    T = np.zeros(q.shape[:-1] + (4, 4))
-    for j, col in enumerate((xs, ys, zs, (px, py, pz))):  # turn by q1 about z
-        T[..., 0, j] = c1 * col[0] - s1 * col[1]
-        T[..., 1, j] = s1 * col[0] + c1 * col[1]
-        T[..., 2, j] = col[2]
-    T[..., 3, 3] = 1.0
-    return T
+    rows = np.ascontiguousarray(q.reshape(-1, 6))
+    out = np.empty((len(rows), 4, 4))
+    _tool0_rows(rows, out)
+    return out.reshape(q.shape[:-1] + (4, 4))
 
 
 def fk(q) -> np.ndarray:

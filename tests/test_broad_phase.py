@@ -8,6 +8,8 @@ import math
 import numpy as np
 import pybullet as p
 import pytest
+from broad_phase_reference import NumpyBroadPhase
+from kinematics_reference import link_frames
 
 from dgbench import kinematics as K
 from dgbench.collision import broad_phase as bp
@@ -19,30 +21,31 @@ from dgbench.sim.robot import _collision_vertices
 
 
 def _frames(q) -> np.ndarray:
-    """(N, 8, 4, 4) poses of bp.FRAMES in the base frame for q (N, 6), from the broad phase's own
-    closed-form chain (what its kernels compute), to compare with kinematics.link_frames."""
-    from dgbench.collision.sphere_kernel import CONSTANTS, frame_stack
-
+    """(N, 8, 4, 4) poses of kinematics.FRAMES in the base frame for q (N, 6), from the arm's
+    closed-form chain (what the kernel computes), to compare with the URDF's chain (kinematics_reference)."""
     q = np.asarray(q, dtype=float).reshape(-1, 6)
     n = len(q)
     S = np.empty((n, 7, 3, 4))
     F = np.empty((25, 4))
     for i in range(n):
-        frame_stack(q[i], CONSTANTS, F)
+        K.chain(q[i], F)
         S[i] = F[3:24].reshape(7, 3, 4)
+    c, s = np.cos(q[:, 0]), np.sin(q[:, 0])
+    Rz = np.zeros((n, 3, 3))
+    Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
     out = np.zeros((n, 8, 4, 4))
     out[:, 0] = np.eye(4)
-    out[:, 1:, :3] = np.einsum("nij,nfjk->nfik", bp._rz(q[:, 0]), S)
+    out[:, 1:, :3] = np.einsum("nij,nfjk->nfik", Rz, S)
     out[:, 1:, 3, 3] = 1.0
     return out
 
 
 def _sphere_centres(b: bp.BroadPhase, q) -> np.ndarray:
     """World centres (N, S, 3) of the broad phase's spheres for configurations q (N, 6)."""
-    out = []
+    out, ref = [], NumpyBroadPhase(b)
     for row in np.asarray(q, dtype=float).reshape(-1, 6).tolist():
         c, s = math.cos(row[0]), math.sin(row[0])
-        out.append(b._frames(row)[1][:3].T @ np.array(((c, s, 0.0), (-s, c, 0.0), (0.0, 0.0, 1.0))))
+        out.append(ref._frames(row)[1][:3].T @ np.array(((c, s, 0.0), (-s, c, 0.0), (0.0, 0.0, 1.0))))
     return np.array(out)
 
 SETUPS = ("blocks_3_6", "blocks_7_9", "household", "cluttered_household")
@@ -142,8 +145,8 @@ def _boundary(scene: PlanningScene, qs: np.ndarray, rng, n_edges: int) -> np.nda
 def test_closed_form_frames_match_kinematics():
     q = np.random.default_rng(0).uniform(-math.pi, math.pi, (200, 6))
     F = _frames(q)
-    L = K.link_frames(q)
-    assert np.abs(F[:, 1:] - L[:, :7]).max() < 1e-12
+    L = link_frames(q)
+    assert np.abs(F[:, 1:] - L[:, :7]).max() < 5e-11  # the URDF's pi/2 is 5e-12 short of the chain's
     assert np.allclose(F[:, 0], np.eye(4))
 
 
@@ -197,14 +200,15 @@ def test_support_tables_bound_the_hulls(scene):
     shapes = [bp.LinkShape(*g) for g in scene.robot.collision_geometry()]
     hulls = {f: np.concatenate([s.carried_vertices() for s in shapes if bp.FRAMES.index(s.frame) == f]) for f in range(8)}
     assert set(b._tables) == {2, 3, 4} and set(b._wrist_bottoms) == {5, 6, 7}
+    ref = NumpyBroadPhase(b)
     for q in np.random.default_rng(4).uniform(-math.pi, math.pi, (300, 6)):
         F = _frames(q)[0]
-        lows = b._lowest(q.tolist(), b._frames(q.tolist())[0])
+        lows = ref._lowest(q.tolist(), ref._frames(q.tolist())[0])
         for f, low in lows.items():
             assert low <= (hulls[f] @ F[f][:3, :3].T + F[f][:3, 3])[:, 2].min() + 1e-6
         W1 = np.linalg.inv(F[4])
         top = (hulls[3] @ (W1 @ F[3])[:3, :3].T + (W1 @ F[3])[:3, 3])[:, 2].max()
-        assert top <= b._forearm_top[bp._cell(bp._H + q[3])] + 1e-6
+        assert top <= b._forearm_top[bp._cell(K.HALF_PI + q[3])] + 1e-6
         for f, (z, table) in b._wrist_bottoms.items():
             T = W1 @ F[f]
             bottom = (hulls[f] @ T[:3, :3].T + T[:3, 3])[:, 2].min()
@@ -273,6 +277,38 @@ def test_checks_answer_as_pybullet_in_the_suites(scene, setup):
         assert scene.first_invalid(qs) == expected
         assert scene.checks - before == (len(qs) if expected is None else expected + 1)
     assert total >= 2500
+
+
+def test_the_kernels_residual_is_within_the_numpy_references(scene):
+    """Where the compiled certificates leave a configuration undecided, the numpy reference
+    leaves it undecided too, and the kernel's record of what is left (obstacle pairs, self
+    pairs, ground links) lies within the reference's: the kernel's further certificates only
+    take tests away. Each of the two, tested by PyBullet, gives ``in_collision``'s answer."""
+    from dgbench.collision.sphere_kernel import UNDECIDED
+
+    rng = np.random.default_rng(11)
+    undecided = smaller = 0
+    for setup in ("blocks_7_9", "cluttered_household"):
+        scene.set_obstacles(inflated(load_setup(setup).trials[0].obstacles, PLANNING_MARGIN))
+        b, ref, bodies = scene.broad_phase, NumpyBroadPhase(scene.broad_phase), scene.obstacle_ids
+        near = _near_obstacles(scene, scene.obstacles, rng, 600)
+        qs = np.concatenate([near, _boundary(scene, near[:200], rng, 20)])
+        for q in qs:
+            if b.classify(q) != UNDECIDED:
+                continue
+            undecided += 1
+            mine, theirs = b.residual(q), ref.check(q)
+            assert not isinstance(theirs, bool), "the reference decided what the kernel could not"
+            if isinstance(mine, bp.Residual):
+                assert set(mine.obstacle_pairs) <= set(theirs.obstacle_pairs)
+                assert set(mine.self_pairs) <= set(theirs.self_pairs)
+                assert set(mine.ground) <= set(theirs.ground)
+                smaller += mine != theirs
+            else:  # the same call decided it: impossible, it is one verdict
+                raise AssertionError(f"residual() decided {q} that classify() left undecided")
+            want = not scene.robot.in_collision(q, bodies)
+            assert scene._decided(q, mine) == want == scene._decided(q, theirs)
+    assert undecided >= 50 and smaller > 0, (undecided, smaller)  # the test has cases, and the kernel takes tests away
 
 
 def test_checks_answer_as_pybullet_with_the_gripper_closed(scene):

@@ -1,11 +1,14 @@
-"""An exact, conservative broad phase for the planning scene's collision checks (numpy only).
+"""An exact, conservative broad phase for the planning scene's collision checks.
 
 ``Robot.in_collision`` costs about 100 us from Python (reset the joints, one AABB per link,
 PyBullet's narrow phase for the pairs whose boxes overlap; the upper arm's box always
-overlaps the base's, a 17 us narrow phase). This module decides most configurations in
-numpy, and for the others says which of the robot's tests could still find a contact, so
-that the planning scene asks PyBullet only those: the answer is the same boolean, since a
-test is left out only when it certainly finds nothing.
+overlaps the base's, a 17 us narrow phase). This module describes the robot's links and the
+scene's obstacles for the compiled certificates (:mod:`.sphere_kernel`), which decide most
+configurations and, for the others, record which of the robot's tests could still find a
+contact (:meth:`BroadPhase.residual`), so that the planning scene asks PyBullet only those:
+the answer is the same boolean, since a test is left out only when it certainly finds
+nothing. (The earlier numpy test of the same spheres and planes is the tests' reference:
+``tests/broad_phase_reference.py``.)
 
 Geometry. PyBullet's shape of a robot link is the convex hull of its collision vertices (a
 box for the pads) grown by the link's collision margin, 1 mm on every link. A link is
@@ -38,7 +41,7 @@ chain by under 1e-6 m. So a link-obstacle pair touches only when closer than 1 m
 self pair when closer than 2 mm. ``MARGIN`` = 2 mm per link doubles that (1 mm to spare per
 link, 1000 times the pose error); much more would lose the close self pairs above.
 
-Certificates, per configuration (link frames from the closed-form chain, `sphere_kernel.frame_stack`):
+Certificates, per configuration (link frames from the arm's closed-form chain, `kinematics.chain`):
 
 - ground: a table frame is above z = 0 when its table says so; another ground link when
   its spheres are (the ground is one more obstacle, a box under z = 0). Otherwise
@@ -63,7 +66,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..kinematics import A3, D5, JOINT_ORIGINS, LINK_NAMES, TOOL0_ORIGIN, _rpy_matrix
+from ..kinematics import A3, D5, FRAMES, TOOL0_ORIGIN, _rpy_matrix
 from ..scenario.obstacle import Obstacle
 from . import sphere_kernel
 
@@ -118,8 +121,7 @@ CERTAIN_CONTACT = 0.0015
 _KINDS = {"box": 0, "cylinder": 1, "trapezoid": 2}
 LOOSENESS = 0.004  # m: a hull is split until its balls stick out this little ...
 MOST_SPHERES = 4  # ... or it has this many (each costs in every check)
-# Frames that carry collision geometry, in the order of the frame stack.
-FRAMES = ("base_link", *LINK_NAMES[:6], "tool0")
+# The frames that carry collision geometry are kinematics.FRAMES, in the order of its chain.
 
 
 @dataclass(frozen=True)
@@ -325,21 +327,6 @@ def _ball(points: np.ndarray, iterations: int = 64, sample: int = 4096) -> tuple
     return c, float(np.sqrt(((points - c) ** 2).sum(axis=1).max()))
 
 
-# --------------------------------------------------------------------------- kinematics
-
-# In the frame S (the base frame turned by q1 about z) joints 2 to 4 turn about y and stay in
-# one plane; the chain's closed form is `sphere_kernel.frame_stack`, used by both paths.
-_H = JOINT_ORIGINS[1][1][1]  # the URDF's pi/2
-
-
-def _rz(q1: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotations about z."""
-    c, s = np.cos(q1), np.sin(q1)
-    R = np.zeros((len(q1), 3, 3))
-    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s, s, c, 1.0
-    return R
-
-
 # --------------------------------------------------------------------------- obstacles
 
 
@@ -416,11 +403,7 @@ def _index(idx: np.ndarray) -> slice | np.ndarray:
     return idx
 
 
-def _reduce_or(near: np.ndarray, starts: np.ndarray) -> np.ndarray:
-    """Per group of consecutive entries (last axis, groups beginning at ``starts``): any."""
-    return np.logical_or.reduceat(near, starts, axis=-1) if near.shape[-1] else near
-
-
+_NO_RECORD = np.zeros(0, dtype=np.int8)
 _DEEP = 100.0  # m: half extent of the box under z = 0 that stands for the ground
 _TABLE_FRAMES = tuple(FRAMES.index(n) for n in ("upper_arm_link", "forearm_link", "wrist_1_link"))  # turned by Ry(a2..a4) in S
 _TABLE_ROWS = [3 * f + 2 for f in _TABLE_FRAMES]  # their z rows in the frame stack
@@ -435,9 +418,8 @@ class BroadPhase:
     ``shapes``: per link of the robot's collision model (in its ``link_list`` order) the
     link's geometry; ``self_a``/``self_b``: positions of the self-collision pairs;
     ``obstacle_links``/``ground_links``: the positions tested against obstacles and the
-    ground (the same links). :meth:`check` decides one configuration (the numpy path, which
-    also gives the residual of an undecided one); the ``classify*`` methods are the compiled
-    kernel's.
+    ground (the same links). The ``classify*`` methods are the compiled kernel's verdicts;
+    :meth:`residual` adds, for an undecided configuration, the tests left to PyBullet.
     """
 
     def __init__(
@@ -452,6 +434,7 @@ class BroadPhase:
         most: int = MOST_SPHERES,
     ) -> None:
         self.margin = float(margin)
+        self.shapes = tuple(shapes)
         frame_index = {name: i for i, name in enumerate(FRAMES)}
         self.link_frame = np.array([frame_index[s.frame] for s in shapes])
         self.self_a = np.asarray(self_a, dtype=int)
@@ -472,11 +455,6 @@ class BroadPhase:
         self.frame = self.link_frame[self.link]  # (S,) carrier frame of each sphere
         self.centre = np.concatenate(centres)  # (S, 3) in the carrier frame
         self.radius = np.concatenate(radii)  # (S,) margin included
-        n = len(self.radius)
-        # Homogeneous centres in S (4, S): picked from (frame stack (25, 4) @ centres (4, S)).
-        self._centre_h = np.concatenate([self.centre, np.ones((n, 1))], axis=1).T.copy()
-        rows = np.concatenate([3 * self.frame[None, :] + np.arange(3)[:, None], np.full((1, n), 24)])
-        self._pick = rows * n + np.arange(n)  # (4, S) flat indices
         hulls = {
             f: np.concatenate([shapes[k].carried_vertices() for k in np.flatnonzero(self.link_frame == f)])
             for f in sorted(set(self.link_frame.tolist()))
@@ -494,11 +472,6 @@ class BroadPhase:
             if (self.link_frame[self.ground_links] == f).sum() == 1 and (self.link_frame == f).sum() == 1:
                 self._tables[f] = _support_table(hulls[f][:, 0], -hulls[f][:, 2], _TABLE_SIZE)
         self._ground_mask = ~np.isin(self.frame[self._obs], list(self._tables))  # (So,)
-        self._ground_frames = {}  # frame -> (ground link indices, stacked vertices (3, n), starts)
-        for f in sorted(set(self.link_frame[self.ground_links].tolist())):
-            gs = np.flatnonzero(self.link_frame[self.ground_links] == f)
-            verts = [shapes[self.ground_links[g]].carried_vertices() for g in gs]
-            self._ground_frames[f] = (gs, np.concatenate(verts).T.copy(), np.cumsum([0] + [len(v) for v in verts[:-1]]))
 
         # Self pairs with a plane (see the module docstring): the base and a table frame
         # (no spheres: they never clear the upper arm), the forearm and a wrist frame.
@@ -524,7 +497,6 @@ class BroadPhase:
         for i, (fa, fb) in enumerate(self._self_frames):
             if (fa == 0 and fb in self._tables) or (fa == _FOREARM and fb in self._wrist_bottoms):
                 self._plane_pairs.setdefault((fa, fb), []).append(i)
-        self._base_planes = [fb for fa, fb in self._plane_pairs if fa == 0]
         self._wrist_bottoms = {f: v for f, v in self._wrist_bottoms.items() if (_FOREARM, f) in self._plane_pairs}
         ia, ib, starts, ids = [], [], [], []
         for i, (a, b) in enumerate(zip(self.self_a, self.self_b)):
@@ -575,7 +547,7 @@ class BroadPhase:
                 wrist_tables.append(table)
         self._k_wrist_tables = np.array(wrist_tables, dtype=float).reshape(-1, _TABLE_SIZE)
         self._k_robot = sphere_kernel.pack(
-            k=sphere_kernel.CONSTANTS, centre=self._k_centre, frame=self._k_frame, obs=self._k_obs,
+            centre=self._k_centre, frame=self._k_frame, obs=self._k_obs,
             obs_link=self._k_obs_link, obs_ground=self._k_obs_ground, obs_r2=self._obs_r2, link_frame=self._k_link_frame,
             vstart=self._k_vstart, verts=self._k_verts, dstart=self._k_dstart, dirs=self._k_dirs,
             support=self._k_support, sphere_link=self._k_sphere_link, fstart=self._k_fstart,
@@ -588,6 +560,7 @@ class BroadPhase:
             mesh_link=[s.mesh for s in shapes], contact_gap=CERTAIN_CONTACT,
             core=OBSTACLE_CORE, hull_gap=HULL_GAP, hull_self_gap=HULL_SELF_GAP,
         )
+        self._record_maps()
         self.set_obstacles(())
 
     # ------------------------------------------------------------------ obstacles
@@ -604,124 +577,41 @@ class BroadPhase:
         self._k_kinds = np.array([_KINDS[o.shape] for o in obstacles], dtype=np.int64)
         self._args = self._kernel_args()
 
-    # ------------------------------------------------------------------ geometry
+    # ------------------------------------------------------------------ what is left
 
-    def _frames(self, q) -> tuple[np.ndarray, np.ndarray]:
-        """Frame stack (25, 4) in S (rows 3f..3f+2: frame f; last: (0, 0, 0, 1)) and the
-        homogeneous sphere centres (4, S) in S, for one configuration (6 floats)."""
-        F = np.empty((25, 4))
-        sphere_kernel.frame_stack(np.asarray(q, dtype=np.float64), sphere_kernel.CONSTANTS, F)  # the kernel's own
-        return F, (F @ self._centre_h).take(self._pick)
+    def _record_maps(self) -> None:
+        """How the compiled record's entries name the robot's tests (:meth:`residual`)."""
+        self._ground_of_link = {int(l): g for g, l in enumerate(self.ground_links.tolist())}
+        pair_of_links: dict[tuple[int, int], int] = {}
+        for i, (a, b) in enumerate(zip(self.self_a.tolist(), self.self_b.tolist())):
+            if (a, b) in pair_of_links:
+                raise ValueError(f"self pair of links {(a, b)} listed twice")
+            pair_of_links[(a, b)] = i
+        self._pair_of_links = pair_of_links
+        self._base_plane_pairs = {fb: pairs for (fa, fb), pairs in self._plane_pairs.items() if fa == 0}
 
-    @staticmethod
-    def _to_world(q1: float) -> np.ndarray:
-        """(4, 4): homogeneous S coordinates -> world coordinates."""
-        c, s = math.cos(q1), math.sin(q1)
-        return np.array(((c, -s, 0.0, 0.0), (s, c, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0)))
-
-    # ------------------------------------------------------------------ tests
-
-    def _near_obstacles(self, obs_h: np.ndarray, W: np.ndarray) -> np.ndarray:
-        """(..., O + 1, So): obstacle-sphere pairs not certified free, the ground last: the
-        sphere's distance to the box is not more than its radius. obs_h (..., 3 (O + 1), 4)
-        maps S coordinates to the boxes' frames, W (..., 4, S) holds the centres."""
-        L = obs_h @ W[..., self._obs]  # (..., 3 (O + 1), So): local coordinates
-        np.abs(L, out=L)
-        L -= self._obs_half
-        np.maximum(L, 0.0, out=L)
-        L *= L
-        return L.reshape(L.shape[:-2] + (L.shape[-2] // 3, 3, L.shape[-1])).sum(axis=-2) <= self._obs_r2
-
-    def _near_self(self, W: np.ndarray) -> np.ndarray:
-        """(..., SP): sphere pairs of self pairs not certified free; W (..., 4, S)."""
-        W = W[..., :3, :]
-        D = W.take(self._self_a, axis=-1)
-        D -= W.take(self._self_b, axis=-1)
-        D *= D
-        return D.sum(axis=-2) <= self._self_r2
-
-    def _lowest(self, q, F: np.ndarray) -> dict[int, float]:
-        """Lower bounds on the height of the lowest vertex of each table frame."""
-        a2 = _H + q[1]
-        a3 = a2 + q[2]
-        angles = (a2, a3, a3 + _H + q[3])  # of frames 2, 3, 4
-        heights = F[_TABLE_ROWS, 3].tolist()
-        return {f: heights[f - 2] - table[_cell(angles[f - 2])] for f, table in self._tables.items()}
-
-    def _unseparated_planes(self, q, lows: dict[int, float]) -> list[tuple[int, int]]:
-        """The frame pairs with a plane that the plane does not separate."""
-        out = [(0, f) for f in self._base_planes if lows[f] <= self._above_base]
-        if self._wrist_bottoms:
-            top = self._forearm_top[_cell(_H + q[3])] + 2 * self.margin
-            c6 = _cell(q[5])
-            for f, (z, table) in self._wrist_bottoms.items():
-                if (z if table is None else z - table[c6]) <= top:
-                    out.append((_FOREARM, f))
-        return out
-
-    def _ground_vertices(self, F: np.ndarray, frames) -> tuple[bool, list[int]]:
-        """robot.py's ground test of the links carried by ``frames``: (one certainly below,
-        the ground links undecided)."""
-        unsure: list[int] = []
-        for f in frames:
-            gs, verts, starts = self._ground_frames[f]
-            row = F[3 * f + 2]  # the z row of the carrier frame
-            z = np.minimum.reduceat(row[:3] @ verts + row[3], starts)
-            if (z < -GROUND_TOLERANCE).any():
-                return True, []
-            unsure += gs[z <= GROUND_TOLERANCE].tolist()
-        return False, unsure
-
-    def _decide(self, q, F, W, near_obstacle, near_self, obstacle_test) -> bool | Residual:
-        """The verdict for one configuration from its frames, sphere centres and obstacle
-        sphere test (``near_self``: its self sphere test, or None to make it here)."""
-        lows = self._lowest(q, F)
-        o_any = near_obstacle.any()
-        if not o_any and min(lows.values(), default=1.0) > self._above_base:  # ground and base planes clear
-            if near_self is None:
-                near_self = self._near_self(W)
-            if not near_self.any():
-                return True  # the usual case along a free edge
-
-        n_obstacles = self._n_obstacles
-        exact = {f for f, low in lows.items() if low <= GROUND_TOLERANCE}
-        if o_any:
-            near_ground = near_obstacle[n_obstacles] & self._ground_mask
-            if near_ground.any():
-                exact.update(self.link_frame[self._obs_link[near_ground]].tolist())
-        ground: list[int] = []
-        if exact:
-            below, ground = self._ground_vertices(F, sorted(exact))
-            if below:
-                return False
-
-        pairs: tuple[tuple[int, int], ...] = ()
-        if o_any and n_obstacles:
-            o, s = np.nonzero(near_obstacle[:n_obstacles])
-            pairs = tuple(sorted(set(zip(self._obs_link[s].tolist(), o.tolist()))))
-            if pairs and obstacle_test is not None:
-                if obstacle_test(pairs):
-                    return False
-                pairs = ()
-
-        # A self pair is left when neither its plane (if it has one) nor its spheres separate it.
-        planes = self._unseparated_planes(q, lows)
-        left = [i for pair in planes if pair[0] == 0 for i in self._plane_pairs[pair]]
-        if near_self is None:
-            near_self = self._near_self(W)
-        if near_self.any():
-            failed = set(planes)
-            for i in self._self_ids[np.flatnonzero(_reduce_or(near_self, self._self_starts))].tolist():
-                pair = self._self_frames[i]
-                if pair in failed or pair not in self._plane_pairs:
-                    left.append(i)
-        if not (ground or pairs or left):
-            return True
-        return Residual(pairs, tuple(sorted(left)), tuple(ground))
+    def residual(self, q: np.ndarray) -> bool | Residual:
+        """One configuration (6,): True (certainly free), False (certainly colliding), or the
+        tests of ``Robot.in_collision`` that the compiled certificates left (for PyBullet):
+        :meth:`classify`'s verdict, with what an UNDECIDED one left recorded."""
+        n_links, n_boxes = len(self.link_frame), self._n_obstacles + 1
+        rec = np.zeros(sphere_kernel.record_size(n_links, self._n_obstacles), dtype=np.int8)
+        verdict = sphere_kernel.classify(np.asarray(q, dtype=np.float64), *self._args[:-1], rec)
+        if verdict != sphere_kernel.UNDECIDED:
+            return verdict == sphere_kernel.FREE
+        boxes = rec[: n_links * n_boxes].reshape(n_links, n_boxes)
+        links, obstacles = np.nonzero(boxes[:, : self._n_obstacles])
+        pairs = tuple(zip(links.tolist(), obstacles.tolist()))  # sorted by link, then obstacle
+        ground = tuple(sorted(self._ground_of_link[l] for l in np.flatnonzero(boxes[:, -1]).tolist()))
+        left = {self._pair_of_links[(a, b)] for a, b in zip(*np.nonzero(rec[n_links * n_boxes : -8].reshape(n_links, n_links)))}
+        for f in np.flatnonzero(rec[-8:]).tolist():
+            left.update(self._base_plane_pairs.get(f, ()))
+        return Residual(pairs, tuple(sorted(left)), ground)
 
     def _kernel_args(self) -> tuple:
-        """What :func:`.sphere_kernel.classify` reads after q: the robot's packed arrays, the obstacles."""
-        return (*self._k_robot, self._obs_h, self._k_obs_half, self._k_kinds)
+        """What :func:`.sphere_kernel.classify` reads after q: the robot's packed arrays, the
+        obstacles, and an empty record (the usual case records nothing)."""
+        return (*self._k_robot, self._obs_h, self._k_obs_half, self._k_kinds, _NO_RECORD)
 
     def classify(self, q: np.ndarray) -> int:
         """:data:`~.sphere_kernel.FREE`, ``COLLIDING`` or ``UNDECIDED`` (ask :meth:`check`
@@ -737,22 +627,6 @@ class BroadPhase:
         """The first of the rows qs[start:stop] that is not certified free (outside the joint
         limits counts as colliding) and its verdict, or (stop, FREE); one compiled call."""
         return sphere_kernel.classify_run(qs, start, stop, limits, *self._args)
-
-    def check(self, q, obstacle_test=None) -> bool | Residual:
-        """One configuration (6,): True (certainly free), False (certainly colliding), or
-        the tests left for PyBullet.
-
-        ``obstacle_test``: called with the obstacle pairs left, before the self tests are
-        made, to test them at once (most contacts are with obstacles, and one makes the
-        rest unnecessary); its True means a contact (verdict False), False that they are
-        free (they are then not in the Residual).
-        """
-        q = np.asarray(q, dtype=float).tolist()
-        F, W = self._frames(q)
-        near_obstacle = self._near_obstacles(self._obs_h @ self._to_world(q[0]), W)
-        return self._decide(q, F, W, near_obstacle, None, obstacle_test)
-
-
 
 __all__ = [
     "FRAMES",

@@ -20,8 +20,8 @@ ground body, conveyor or target object here unless passed as obstacles.
 A check first asks the broad phase's compiled certificates (:meth:`BroadPhase.classify`,
 :mod:`.sphere_kernel`: spheres, planes, support planes and vertices of the links against the
 obstacles' boxes, the ground and each other), which decide most configurations in a few
-microseconds; then its numpy test (:mod:`.broad_phase`); PyBullet makes only the tests of
-``Robot.in_collision`` that neither could certify (``Robot.in_collision_subset``, obstacle
+microseconds; PyBullet makes only the tests of ``Robot.in_collision`` that they could not
+certify (their record, :meth:`BroadPhase.residual`; ``Robot.in_collision_subset``, obstacle
 pairs first), so the answer is the same boolean as ``in_collision``'s, and the count of
 checks is unchanged.
 A check certified by the broad phase leaves the arm in PyBullet where it was: nothing reads
@@ -205,20 +205,15 @@ class PlanningScene:
         verdict = self.broad_phase.classify_within(q, JOINT_UPPER)  # outside the limits: COLLIDING
         if verdict != UNDECIDED:
             return verdict == FREE
-        robot, bodies = self.robot, self._synced_bodies()
-        tested = []  # PyBullet has the arm at q once it tested the obstacle pairs left
+        return self._decided(q, self.broad_phase.residual(q))
 
-        def obstacle_test(pairs) -> bool:
-            tested.append(True)
-            return robot.in_collision_subset(q, bodies, pairs)
-
-        return self._decided(q, self.broad_phase.check(q, obstacle_test), reset=not tested)
-
-    def _decided(self, q: np.ndarray, verdict, reset: bool = True) -> bool:
-        """Collision free, from the broad phase's verdict and PyBullet for what it left."""
+    def _decided(self, q: np.ndarray, verdict) -> bool:
+        """Collision free, from the broad phase's verdict and PyBullet for what it left
+        (obstacle pairs first: most contacts are with obstacles, and one decides)."""
         if verdict is True or verdict is False:
             return verdict
         robot, bodies = self.robot, self._synced_bodies()
+        reset = True
         if verdict.obstacle_pairs:
             if robot.in_collision_subset(q, bodies, verdict.obstacle_pairs, reset=reset):
                 return False
@@ -240,7 +235,7 @@ class PlanningScene:
             if j == stop:
                 break
             self.checks += j + 1 - i
-            if verdict != UNDECIDED or not self._decided(qs[j], bp.check(qs[j])):
+            if verdict != UNDECIDED or not self._decided(qs[j], bp.residual(qs[j])):
                 return j + 1, False  # COLLIDING here means invalid (limits or a contact)
             i = j + 1
         self.checks += stop - i

@@ -1,13 +1,12 @@
-"""The broad phase's usual case, compiled: is a configuration certainly collision free?
+"""The broad phase's certificates, compiled: is a configuration certainly collision free, or
+certainly colliding, and if neither, what is left for PyBullet?
 
-:class:`~.broad_phase.BroadPhase` decides most configurations with its first test: no obstacle
-sphere within its radius of an obstacle's box or the ground, the upper arm, forearm and
-wrist_1 above the base's top (their support tables), and no self-pair spheres overlapping.
-In numpy that test costs about 40 us a configuration (dozens of small array operations); here
-it is one compiled loop nest with early exits, about a microsecond. It is the same arithmetic
-on the same arrays, and a conservative certificate either way: a configuration it does not
-certify goes to the broad phase's full test and PyBullet, as before, so the planning scene's
-answers do not change.
+First the quick tests of :class:`~.broad_phase.BroadPhase`'s geometry: no obstacle sphere
+within its radius of an obstacle's box or the ground, the upper arm, forearm and wrist_1
+above the base's top (their support tables), and no self-pair spheres overlapping. In numpy
+(the tests' reference, ``tests/broad_phase_reference.py``) they cost about 40 us a
+configuration (dozens of small array operations); here they are one compiled loop nest with
+early exits, about a microsecond, and a conservative certificate either way.
 
 Where the quick tests leave a (link, obstacle) pair or a self pair, :func:`_gjk` bounds the
 exact distance between the link's hull and the obstacle's box (or the other hull) from below
@@ -16,7 +15,9 @@ and a thin band (measured: broad_phase.HULL_GAP); and from above by a pair of po
 contact where PyBullet's measured margins make one certain (a mesh link and a box's or a
 cylinder's core, broad_phase.OBSTACLE_CORE; the forearm and a wrist link,
 broad_phase.CERTAIN_SELF_CONTACT). On real episodes' checks that leaves 1.3 % of them to
-PyBullet instead of 8 %, for a few microseconds each instead of PyBullet's 150 to 200.
+PyBullet instead of 8 %, for a few microseconds each instead of PyBullet's 150 to 200. For
+those, a second call records the pairs, self pairs and ground links that no certificate
+decided (:func:`record_size`), and PyBullet tests only them.
 """
 
 from __future__ import annotations
@@ -26,53 +27,9 @@ import math
 import numpy as np
 from numba import njit
 
-from ..kinematics import A2, A3, D1, D5, D6, JOINT_ORIGINS, TOOL0_ORIGIN, _rpy_matrix
+from ..kinematics import HALF_PI, chain
 
-_H = JOINT_ORIGINS[1][1][1]
-_SH, _EO, _W1 = JOINT_ORIGINS[1][0][1], -JOINT_ORIGINS[2][0][1], JOINT_ORIGINS[4][0][1]
-_T11, _T12, _T21, _T22 = (float(x) for x in _rpy_matrix(*TOOL0_ORIGIN)[1:3, 1:3].ravel())
-#: The chain's constants, in the order :func:`frame_stack` reads them.
-CONSTANTS = np.array([_H, _SH, _EO, _W1, _T11, _T12, _T21, _T22, A2, A3, D1, D5, D6], dtype=np.float64)
 TABLE_SIZE = 4096  # as broad_phase._TABLE_SIZE
-
-
-@njit(cache=True, nogil=True)
-def frame_stack(q, k, F):
-    """Fill F (25, 4) with the 8 carrier frames' 3x4 poses in S (the base frame turned by q1),
-    then the row (0, 0, 0, 1): the arm's chain in closed form, for the kernel and for
-    `broad_phase.BroadPhase`'s numpy path alike."""
-    H, SH, EO, W1, T11, T12, T21, T22, a2c, a3c, d1, d5, d6 = k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8], k[9], k[10], k[11], k[12]
-    c1, s1 = math.cos(q[0]), math.sin(q[0])
-    a2 = H + q[1]
-    a3 = a2 + q[2]
-    a4 = a3 + H + q[3]
-    c2, s2, c3, s3, c4, s4 = math.cos(a2), math.sin(a2), math.cos(a3), math.sin(a3), math.cos(a4), math.sin(a4)
-    c5, s5, c6, s6 = math.cos(q[4]), math.sin(q[4]), math.cos(q[5]), math.sin(q[5])
-    x3, y3, z3 = a2c * s2, 0.0 + (SH - EO), d1 + a2c * c2
-    x4, z4 = x3 + a3c * s3, z3 + a3c * c3
-    y5 = y3 + W1
-    x6, z6 = x4 + d5 * s4, z4 + d5 * c4
-    r00, r01, r02 = c4 * c5, -c4 * s5, s4
-    r10, r11 = s5, c5
-    r20, r21, r22 = -s4 * c5, s4 * s5, c4
-    m00, m10, m20 = r00 * c6 - r02 * s6, r10 * c6, r20 * c6 - r22 * s6
-    m02, m12, m22 = r00 * s6 + r02 * c6, r10 * s6, r20 * s6 + r22 * c6
-    n01, n02 = r01 * T11 + m02 * T21, r01 * T12 + m02 * T22
-    n11, n12 = r11 * T11 + m12 * T21, r11 * T12 + m12 * T22
-    n21, n22 = r21 * T11 + m22 * T21, r21 * T12 + m22 * T22
-    v = (
-        c1, s1, 0.0, 0.0, -s1, c1, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0,  # base_link
-        1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, d1,  # shoulder_link
-        c2, 0.0, s2, 0.0, 0.0, 1.0, 0.0, SH, -s2, 0.0, c2, d1,  # upper_arm_link
-        c3, 0.0, s3, x3, 0.0, 1.0, 0.0, y3, -s3, 0.0, c3, z3,  # forearm_link
-        c4, 0.0, s4, x4, 0.0, 1.0, 0.0, y3, -s4, 0.0, c4, z4,  # wrist_1_link
-        r00, r01, r02, x4, r10, r11, 0.0, y5, r20, r21, r22, z4,  # wrist_2_link
-        m00, r01, m02, x6, m10, r11, m12, y5, m20, r21, m22, z6,  # wrist_3_link
-        m00, n01, n02, x6 + d6 * r01, m10, n11, n12, y5 + d6 * r11, m20, n21, n22, z6 + d6 * r21,  # tool0
-        0.0, 0.0, 0.0, 1.0,
-    )  # fmt: skip
-    for i in range(100):
-        F[i // 4, i % 4] = v[i]
 
 
 @njit(cache=True, nogil=True)
@@ -344,10 +301,10 @@ def _gjk(A, Bp, mode, hx, hy, hz, certify, give_up, tolerance, W):
 
 
 @njit(cache=True, nogil=True)
-def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_half, kinds, link_frame, vstart, verts, dstart, dirs, support, sphere_link, fstart, facets,
+def _classify(q, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_half, kinds, link_frame, vstart, verts, dstart, dirs, support, sphere_link, fstart, facets,
              self_a, self_b, self_r2, pair_plane, table_frames, tables, above_base, forearm_top, wrist_z,
              wrist_table, wrist_tables, top_margin, gap, depth, ground_tolerance, self_contact_gap, contact_frames, mesh_link,
-             contact_gap, core, hull_gap, hull_self_gap, bound_centre, bound_r2):
+             contact_gap, core, hull_gap, hull_self_gap, bound_centre, bound_r2, rec):
     """FREE, COLLIDING or UNDECIDED for q (6,), by certificates that PyBullet's answer agrees with.
 
     Spheres (centre (S, 3) in their carrier frames, frame (S,)); obs (So,): the spheres tested
@@ -386,9 +343,12 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
 
     bound_centre (8, 3), bound_r2 (8,): a ball around each carrier frame's obstacle spheres
     (:func:`_frame_bounds`), which only skips the spheres' own tests where they would fail.
+
+    rec: empty, or (:func:`record_size`,) zeros in which an UNDECIDED verdict leaves what is
+    left for PyBullet (:func:`record_size` gives the layout); the verdict is the same either way.
     """
     F = np.empty((25, 4))
-    frame_stack(q, k, F)
+    chain(q, F)  # the arm's frames in S
     # Scratch for the helpers, allocated once a call: R (a relative pose), B (a box in a
     # carrier frame), P (a link's points carried into another link's frame).
     R = np.empty((3, 4))
@@ -398,7 +358,7 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
         most = max(most, vstart[l + 1] - vstart[l])
     P = np.empty((most, 3))
     S = np.empty((4, 3))  # GJK's simplex
-    H = k[0]
+    H = HALF_PI
     a2 = H + q[1]
     a3 = a2 + q[2]
     m = tables.shape[1]
@@ -410,8 +370,14 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
         if not F[3 * f + 2, 3] - tables[t, _cell(angle, m)] > above_base:
             undecided = True  # the plane over the base does not separate: PyBullet's to test
             for l in range(n_links):  # but the frame's links may be below the ground
-                if link_frame[l] == f and _lowest(F, 3 * f, vstart[l], vstart[l + 1], verts) < -ground_tolerance:
-                    return COLLIDING
+                if link_frame[l] == f:
+                    low = _lowest(F, 3 * f, vstart[l], vstart[l + 1], verts)
+                    if low < -ground_tolerance:
+                        return COLLIDING
+                    if rec.shape[0] and low <= ground_tolerance:
+                        rec[l * (obs_h.shape[0] // 3) + obs_h.shape[0] // 3 - 1] = 1
+            if rec.shape[0]:
+                rec[rec.shape[0] - 8 + f] = 1
     n = centre.shape[0]
     W = np.empty((n, 3))
     for s in range(n):
@@ -477,6 +443,8 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
                     return COLLIDING
                 if low <= ground_tolerance:
                     undecided = True
+                    if rec.shape[0]:
+                        rec[l * nb + b] = 1
                 continue
             hx, hy, hz = obs_half[3 * b], obs_half[3 * b + 1], obs_half[3 * b + 2]
             # The link's support planes first: no vertex loop. A box beyond one of them
@@ -524,6 +492,8 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
                                                       contact_gap, contact_gap, 0.0, S)[1] <= contact_gap:
                     return COLLIDING
                 undecided = True
+                if rec.shape[0]:
+                    rec[l * nb + b] = 1
     hulls = np.zeros((n_links, n_links), dtype=np.int8)  # self pairs of links: 1 apart, 2 not shown
     top = forearm_top[_cell(H + q[3], m)] + top_margin if forearm_top.shape[0] else 0.0
     c6 = _cell(q[5], m)
@@ -562,14 +532,24 @@ def _classify(q, k, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs
                 hulls[la, lb] = 1 if apart else 2
             if hulls[la, lb] == 2:
                 undecided = True  # keep looking: a collision certified further on still decides
+                if rec.shape[0]:
+                    rec[n_links * nb + la * n_links + lb] = 1
     return UNDECIDED if undecided else FREE
+
+
+def record_size(n_links: int, n_obstacles: int) -> int:
+    """The length of :func:`_classify`'s record: (link l, box b) at l (O + 1) + b, the ground
+    being box O (a link whose lowest vertex is within the ground tolerance); then the self
+    pairs of links (a, b) at L (O + 1) + a L + b; last, 8 flags: carrier frame f's plane over
+    the base did not separate it."""
+    return n_links * (n_obstacles + 1) + n_links * n_links + 8
 
 
 # The robot's arrays, packed: a numba call unboxes each argument (about 75 ns each: 2.6 us for
 # the 36 that _classify took before packing, a third of a free configuration's cost), so the arrays that are fixed
 # for a robot travel in two buffers, one of floats and one of integers whose head holds each
 # array's (offset, rows, columns). Unpacked, they are views of the same values: same verdicts.
-FLOATS = ("k", "centre", "obs_r2", "verts", "dirs", "support", "facets", "self_r2", "tables", "forearm_top",
+FLOATS = ("centre", "obs_r2", "verts", "dirs", "support", "facets", "self_r2", "tables", "forearm_top",
           "wrist_z", "wrist_tables", "scalars", "bound_centre", "bound_r2")
 INTS = ("frame", "obs", "obs_link", "obs_ground", "link_frame", "vstart", "dstart", "sphere_link", "fstart",
         "self_a", "self_b", "pair_plane", "table_frames", "wrist_table", "mesh_link")
@@ -578,7 +558,7 @@ SCALARS = ("above_base", "top_margin", "gap", "depth", "ground_tolerance", "self
 # Each array's row in the packed index (the integer arrays' rows follow the float arrays'),
 # and each number's place among the scalars; numba reads these module ints as constants.
 # Each is named "_" + its name in upper case; _check_rows below holds them to the name lists.
-(_K, _CENTRE, _OBS_R2, _VERTS, _DIRS, _SUPPORT, _FACETS, _SELF_R2, _TABLES, _FOREARM_TOP, _WRIST_Z, _WRIST_TABLES,
+(_CENTRE, _OBS_R2, _VERTS, _DIRS, _SUPPORT, _FACETS, _SELF_R2, _TABLES, _FOREARM_TOP, _WRIST_Z, _WRIST_TABLES,
  _SCALARS, _BOUND_CENTRE, _BOUND_R2) = range(len(FLOATS))
 (_FRAME, _OBS, _OBS_LINK, _OBS_GROUND, _LINK_FRAME, _VSTART, _DSTART, _SPHERE_LINK, _FSTART, _SELF_A, _SELF_B,
  _PAIR_PLANE, _TABLE_FRAMES, _WRIST_TABLE, _MESH_LINK) = range(len(FLOATS), len(FLOATS) + len(INTS))
@@ -648,10 +628,11 @@ def _table(buf, ints, i):
 
 
 @njit(cache=True, nogil=True)
-def classify(q, floats, ints, obs_h, obs_half, kinds):
-    """:func:`_classify` for q (6,), the robot packed by :func:`pack` and the obstacles."""
+def classify(q, floats, ints, obs_h, obs_half, kinds, rec):
+    """:func:`_classify` for q (6,), the robot packed by :func:`pack` and the obstacles; ``rec``
+    is its record (empty: none)."""
     s = _rows(floats, ints, _SCALARS)
-    return _classify(q, _rows(floats, ints, _K), _table(floats, ints, _CENTRE), _rows(ints, ints, _FRAME),
+    return _classify(q, _table(floats, ints, _CENTRE), _rows(ints, ints, _FRAME),
                      _rows(ints, ints, _OBS), _rows(ints, ints, _OBS_LINK), _rows(ints, ints, _OBS_GROUND),
                      _rows(floats, ints, _OBS_R2), obs_h, obs_half, kinds, _rows(ints, ints, _LINK_FRAME),
                      _rows(ints, ints, _VSTART), _table(floats, ints, _VERTS), _rows(ints, ints, _DSTART),
@@ -663,21 +644,21 @@ def classify(q, floats, ints, obs_h, obs_half, kinds):
                      _table(floats, ints, _WRIST_TABLES), s[_TOP_MARGIN], s[_GAP], s[_DEPTH], s[_GROUND_TOLERANCE],
                      s[_SELF_CONTACT_GAP], int(s[_CONTACT_FRAMES]), _rows(ints, ints, _MESH_LINK), s[_CONTACT_GAP],
                      s[_CORE], s[_HULL_GAP], s[_HULL_SELF_GAP], _table(floats, ints, _BOUND_CENTRE),
-                     _rows(floats, ints, _BOUND_R2))
+                     _rows(floats, ints, _BOUND_R2), rec)
 
 
 @njit(cache=True, nogil=True)
-def classify_within(q, limits, floats, ints, obs_h, obs_half, kinds):
+def classify_within(q, limits, floats, ints, obs_h, obs_half, kinds, rec):
     """:func:`classify` for q (6,) inside the joint limits [-limits, limits], else COLLIDING
     (invalid): the planning scene's whole usual case in one compiled call."""
     for j in range(6):
         if q[j] < -limits[j] or q[j] > limits[j]:
             return COLLIDING
-    return classify(q, floats, ints, obs_h, obs_half, kinds)
+    return classify(q, floats, ints, obs_h, obs_half, kinds, rec)
 
 
 @njit(cache=True, nogil=True)
-def classify_run(qs, start, stop, limits, floats, ints, obs_h, obs_half, kinds):
+def classify_run(qs, start, stop, limits, floats, ints, obs_h, obs_half, kinds, rec):
     """:func:`classify` for the rows qs[start:stop] in order, up to the first one not FREE.
 
     Returns (index, verdict): the first row not certified free and its verdict (a row
@@ -689,7 +670,7 @@ def classify_run(qs, start, stop, limits, floats, ints, obs_h, obs_half, kinds):
         for j in range(6):
             if q[j] < -limits[j] or q[j] > limits[j]:
                 return i, COLLIDING
-        v = classify(q, floats, ints, obs_h, obs_half, kinds)
+        v = classify(q, floats, ints, obs_h, obs_half, kinds, rec)
         if v != FREE:
             return i, v
     return stop, FREE
