@@ -34,6 +34,26 @@ def test_agent_label_can_be_left_out_and_other_numerics_are_noted(tmp_path):
     assert d.identical and "other numerics" in d.notes[0]
 
 
+def test_only_the_iteration_rows_both_runs_kept_are_compared(tmp_path):
+    """A rerun with --iterations none (or sample) against a full run: its trial rows are
+    compared, the iteration rows it did not keep are not called missing."""
+    import dataclasses
+
+    import pyarrow.parquet as pq
+
+    from dgbench.results.store import iterations_path_for, read_run_meta, run_path_for
+
+    a = _run(tmp_path / "a", "fixed", [0, 1])
+    b = _run(tmp_path / "b", "fixed", [0, 1])
+    iters = iterations_path_for(b)
+    pq.write_table(pq.read_table(iters).slice(0, 0), iters)  # no rows kept
+    assert not diff_runs(a, b).identical  # a full run with rows missing: they differ
+    meta = dataclasses.replace(read_run_meta(b), iterations="none")
+    run_path_for(b).write_text(meta.to_json())
+    d = diff_runs(a, b)
+    assert d.identical and d.iteration_rows == 0
+
+
 def test_cli_exit_codes_and_messages(tmp_path):
     a = _run(tmp_path / "a", "fixed", [0, 1])
     b = _run(tmp_path / "b", "fixed", [0, 1], t0=(6.0, 0.1))

@@ -11,7 +11,17 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .store import ITERATION_SCHEMA, TRIAL_SCHEMA, ResultsError, iterations_path_for, one_run_file, read_run_meta, read_table
+from .store import (
+    ITERATION_POLICIES,
+    ITERATION_SCHEMA,
+    TRIAL_SCHEMA,
+    ResultsError,
+    iterations_path_for,
+    keeps_iterations,
+    one_run_file,
+    read_run_meta,
+    read_table,
+)
 
 
 @dataclass
@@ -74,7 +84,15 @@ def diff_runs(a: str | Path, b: str | Path, ignore: tuple[str, ...] = (), iterat
             by_trial.append(rows)
         columns = [c for c in ITERATION_SCHEMA.names if c not in ignore]
         out.iteration_rows = 0
+        # A run made with --iterations sample or none stores some trials' rows or none: only the
+        # trials whose rows both runs kept are compared (a "mixed" run: those it has rows of).
+        def kept(meta, rows, t) -> bool:
+            policy = meta.iterations if meta is not None else "full"
+            return t in rows if policy not in ITERATION_POLICIES else keeps_iterations(policy, t)
+
         for t in common:
+            if not (kept(meta_a, by_trial[0], t) and kept(meta_b, by_trial[1], t)):
+                continue
             ra, rb = by_trial[0].get(t, []), by_trial[1].get(t, [])
             if len(ra) != len(rb):
                 out.iteration_counts.append((t, len(ra), len(rb)))
