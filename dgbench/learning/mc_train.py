@@ -310,6 +310,7 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
             _atomic_save(model, ckpt, m)
             if snapshot_due(saved[0], len(rows)):
                 export_actor(ckpt, folder / "snapshots" / f"episode_{len(rows):07d}.zip")
+                plot_curve(folder.parent)  # the curve as it stands, for a run that is watched or killed
             saved[0] = len(rows)
 
         class Recorder(BaseCallback):
@@ -368,6 +369,12 @@ def plot_curve(variant_dir: Path) -> Path | None:
     if len(curves) > 1:
         ax.fill_between(x, mean - sd, mean + sd, alpha=0.3, label="±1 std over seeds")
     ax.set(xlabel="episode", ylabel=f"success rate (past {RUNNING:,} episodes)", ylim=(0, 1), title=variant_dir.name)
+    stds = [r["std"] for r in read_log(logs[0])][:n]  # the exploration schedule (the same for every seed)
+    if stds:
+        twin = ax.twinx()
+        twin.plot(x, stds, color="grey", lw=0.8, ls="--", label="policy std (schedule)")
+        twin.set(ylabel="policy std", ylim=(0, 1.05))
+        twin.legend(loc="upper right", fontsize=8)
     ax.legend(loc="lower right")
     fig.tight_layout()
     path = variant_dir / "training_curve.png"
