@@ -22,8 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-import dgbench  # noqa: F401  (pins the numerics before numpy loads)
-import numpy as np
+import dgbench  # noqa: F401  first: it pins the numerics before numpy loads (dgbench/numerics.py)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
@@ -31,7 +30,7 @@ CHUNK = 50
 
 
 def _best(fn, qs, repeat: int) -> float:
-    best = np.inf
+    best = float("inf")
     for _ in range(repeat):
         t0 = time.perf_counter()
         for q in qs:
@@ -41,6 +40,7 @@ def _best(fn, qs, repeat: int) -> float:
 
 
 def main() -> None:
+    import numpy as np
     from broad_phase_reference import NumpyBroadPhase
     from test_broad_phase import _boundary, _near_obstacles
 

@@ -403,7 +403,6 @@ def _index(idx: np.ndarray) -> slice | np.ndarray:
     return idx
 
 
-_NO_RECORD = np.zeros(0, dtype=np.int8)
 _DEEP = 100.0  # m: half extent of the box under z = 0 that stands for the ground
 _TABLE_FRAMES = tuple(FRAMES.index(n) for n in ("upper_arm_link", "forearm_link", "wrist_1_link"))  # turned by Ry(a2..a4) in S
 _TABLE_ROWS = [3 * f + 2 for f in _TABLE_FRAMES]  # their z rows in the frame stack
@@ -595,8 +594,8 @@ class BroadPhase:
         tests of ``Robot.in_collision`` that the compiled certificates left (for PyBullet):
         :meth:`classify`'s verdict, with what an UNDECIDED one left recorded."""
         n_links, n_boxes = len(self.link_frame), self._n_obstacles + 1
-        rec = np.zeros(sphere_kernel.record_size(n_links, self._n_obstacles), dtype=np.int8)
-        verdict = sphere_kernel.classify(np.asarray(q, dtype=np.float64), *self._args[:-1], rec)
+        rec = np.zeros(sphere_kernel.record_size(n_links, self._n_obstacles), dtype=np.int64)
+        verdict = sphere_kernel.classify_recorded(np.asarray(q, dtype=np.float64), *self._args, rec)
         if verdict != sphere_kernel.UNDECIDED:
             return verdict == sphere_kernel.FREE
         boxes = rec[: n_links * n_boxes].reshape(n_links, n_boxes)
@@ -609,9 +608,8 @@ class BroadPhase:
         return Residual(pairs, tuple(sorted(left)), ground)
 
     def _kernel_args(self) -> tuple:
-        """What :func:`.sphere_kernel.classify` reads after q: the robot's packed arrays, the
-        obstacles, and an empty record (the usual case records nothing)."""
-        return (*self._k_robot, self._obs_h, self._k_obs_half, self._k_kinds, _NO_RECORD)
+        """What :func:`.sphere_kernel.classify` reads after q: the robot's packed arrays, the obstacles."""
+        return (*self._k_robot, self._obs_h, self._k_obs_half, self._k_kinds)
 
     def classify(self, q: np.ndarray) -> int:
         """:data:`~.sphere_kernel.FREE`, ``COLLIDING`` or ``UNDECIDED`` (ask :meth:`check`

@@ -344,8 +344,9 @@ def _classify(q, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_ha
     bound_centre (8, 3), bound_r2 (8,): a ball around each carrier frame's obstacle spheres
     (:func:`_frame_bounds`), which only skips the spheres' own tests where they would fail.
 
-    rec: empty, or (:func:`record_size`,) zeros in which an UNDECIDED verdict leaves what is
-    left for PyBullet (:func:`record_size` gives the layout); the verdict is the same either way.
+    rec: None (numba then compiles the function without the record's code), or
+    (:func:`record_size`,) int64 zeros in which an UNDECIDED verdict leaves what is left for
+    PyBullet (:func:`record_size` gives the layout); the verdict is the same either way.
     """
     F = np.empty((25, 4))
     chain(q, F)  # the arm's frames in S
@@ -374,9 +375,9 @@ def _classify(q, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_ha
                     low = _lowest(F, 3 * f, vstart[l], vstart[l + 1], verts)
                     if low < -ground_tolerance:
                         return COLLIDING
-                    if rec.shape[0] and low <= ground_tolerance:
+                    if rec is not None and low <= ground_tolerance:
                         rec[l * (obs_h.shape[0] // 3) + obs_h.shape[0] // 3 - 1] = 1
-            if rec.shape[0]:
+            if rec is not None:
                 rec[rec.shape[0] - 8 + f] = 1
     n = centre.shape[0]
     W = np.empty((n, 3))
@@ -443,7 +444,7 @@ def _classify(q, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_ha
                     return COLLIDING
                 if low <= ground_tolerance:
                     undecided = True
-                    if rec.shape[0]:
+                    if rec is not None:
                         rec[l * nb + b] = 1
                 continue
             hx, hy, hz = obs_half[3 * b], obs_half[3 * b + 1], obs_half[3 * b + 2]
@@ -492,7 +493,7 @@ def _classify(q, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_ha
                                                       contact_gap, contact_gap, 0.0, S)[1] <= contact_gap:
                     return COLLIDING
                 undecided = True
-                if rec.shape[0]:
+                if rec is not None:
                     rec[l * nb + b] = 1
     hulls = np.zeros((n_links, n_links), dtype=np.int8)  # self pairs of links: 1 apart, 2 not shown
     top = forearm_top[_cell(H + q[3], m)] + top_margin if forearm_top.shape[0] else 0.0
@@ -532,7 +533,7 @@ def _classify(q, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_ha
                 hulls[la, lb] = 1 if apart else 2
             if hulls[la, lb] == 2:
                 undecided = True  # keep looking: a collision certified further on still decides
-                if rec.shape[0]:
+                if rec is not None:
                     rec[n_links * nb + la * n_links + lb] = 1
     return UNDECIDED if undecided else FREE
 
@@ -628,9 +629,15 @@ def _table(buf, ints, i):
 
 
 @njit(cache=True, nogil=True)
-def classify(q, floats, ints, obs_h, obs_half, kinds, rec):
-    """:func:`_classify` for q (6,), the robot packed by :func:`pack` and the obstacles; ``rec``
-    is its record (empty: none)."""
+def classify(q, floats, ints, obs_h, obs_half, kinds):
+    """:func:`_classify` for q (6,), the robot packed by :func:`pack` and the obstacles."""
+    return classify_recorded(q, floats, ints, obs_h, obs_half, kinds, None)  # None: compiled without the record's code
+
+
+@njit(cache=True, nogil=True)
+def classify_recorded(q, floats, ints, obs_h, obs_half, kinds, rec):
+    """:func:`classify`, with the record ``rec`` (int64 zeros of :func:`record_size`) of what
+    an UNDECIDED verdict leaves to PyBullet."""
     s = _rows(floats, ints, _SCALARS)
     return _classify(q, _table(floats, ints, _CENTRE), _rows(ints, ints, _FRAME),
                      _rows(ints, ints, _OBS), _rows(ints, ints, _OBS_LINK), _rows(ints, ints, _OBS_GROUND),
@@ -648,17 +655,17 @@ def classify(q, floats, ints, obs_h, obs_half, kinds, rec):
 
 
 @njit(cache=True, nogil=True)
-def classify_within(q, limits, floats, ints, obs_h, obs_half, kinds, rec):
+def classify_within(q, limits, floats, ints, obs_h, obs_half, kinds):
     """:func:`classify` for q (6,) inside the joint limits [-limits, limits], else COLLIDING
     (invalid): the planning scene's whole usual case in one compiled call."""
     for j in range(6):
         if q[j] < -limits[j] or q[j] > limits[j]:
             return COLLIDING
-    return classify(q, floats, ints, obs_h, obs_half, kinds, rec)
+    return classify(q, floats, ints, obs_h, obs_half, kinds)
 
 
 @njit(cache=True, nogil=True)
-def classify_run(qs, start, stop, limits, floats, ints, obs_h, obs_half, kinds, rec):
+def classify_run(qs, start, stop, limits, floats, ints, obs_h, obs_half, kinds):
     """:func:`classify` for the rows qs[start:stop] in order, up to the first one not FREE.
 
     Returns (index, verdict): the first row not certified free and its verdict (a row
@@ -670,7 +677,7 @@ def classify_run(qs, start, stop, limits, floats, ints, obs_h, obs_half, kinds, 
         for j in range(6):
             if q[j] < -limits[j] or q[j] > limits[j]:
                 return i, COLLIDING
-        v = classify(q, floats, ints, obs_h, obs_half, kinds, rec)
+        v = classify(q, floats, ints, obs_h, obs_half, kinds)
         if v != FREE:
             return i, v
     return stop, FREE
