@@ -9,7 +9,7 @@ shared) and NRT allocations per call. ``--baseline REF`` replays the same calls 
 kernel of git revision REF (a temporary worktree, a subprocess) in alternation with this
 tree's, and reports the ratio and the calls whose verdicts differ (there must be none: the
 kernel's answers are the planning scene's, so they decide the rows). The calls carry the
-kernel's packed arguments, so REF must pack them alike (713bbab or later: the packing without the chain's constants); another packing
+kernel's packed arguments, so REF must pack them alike (fa25b1e or later: the packing without the chain's constants); another packing
 is refused.
 
     python benchmarks/kernel.py --agent online_ik --trials 1 --baseline HEAD~1
