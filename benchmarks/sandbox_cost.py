@@ -24,8 +24,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 import dgbench  # noqa: F401  first: it pins the numerics before numpy loads (dgbench/numerics.py)
 
 HERE = Path(__file__).resolve().parent
@@ -43,6 +41,8 @@ def per_decision(n: int) -> dict:
             return 0.0
 
         def predict(self, look_ahead):
+            import numpy as np
+
             return np.zeros(7)
 
     import os
