@@ -20,6 +20,7 @@
 #   obstacles   grid_search and random on blocks_0 ... blocks_9, 500 trials each (needs refine)
 #   fig5        around the tuned pair on blocks_3_6 and cluttered_household, 300 trials a point
 #   score       LEADERBOARD.md and its figure
+#   status      trials stored per run (table and mc table) and training's episodes; changes nothing
 # The trained meta-controllers (the issue "Trained meta-controllers at 0.3.0"), with a compressed std
 # schedule (STD_EVERY episodes per 0.05 step, default 500: 15,000 episodes, 2.6 h on 2 cores each):
 #   train_tl, train_t, train_l   dgbench train mc, resumable (t and l need refine's tuned pair)
@@ -101,6 +102,24 @@ step_score() {
   (cd "$MAIN" && dg score --results results --leaderboard LEADERBOARD.md --against grid_search)
 }
 
+status() {
+  # Trials stored per run of the table and the mc table (finished file or parts), and training's episodes.
+  (cd "$MAIN" && python - <<'PY'
+import glob, os
+import pyarrow.parquet as pq
+def n(path):
+    rows = pq.read_metadata(path).num_rows if os.path.exists(path) else 0
+    parts = glob.glob(path[: -len(".parquet")] + ".parts/*.trials.parquet")
+    return rows + sum(pq.read_metadata(p).num_rows for p in parts)
+for a in ("grid_search", "random", "bo", "online_reachability", "online_ik", "mc_tl", "mc_t", "mc_l"):
+    print(f"{a:20s}", "  ".join(f"{s} {n(f'results/{s}/{a}.parquet'):4d}" for s in ("blocks_3_6", "blocks_7_9", "household", "cluttered_household")))
+for v in ("tl", "t", "l"):
+    log = f"results/training/mc_{v}/seed_0/episodes.parquet"
+    print(f"training mc_{v}: {pq.read_metadata(log).num_rows if os.path.exists(log) else 0} episodes")
+PY
+  )
+}
+
 commit() {
   # Only the small outputs: trial tables, run records, summaries, figures, tuned files.
   cd "$MAIN"
@@ -120,6 +139,7 @@ watch() { while true; do sleep 600; (commit) || true; done; }
 for step in "$@"; do
   case "$step" in
     commit) (commit) ;;
+    status) status ;;
     watch) watch ;;
     grid|refine|bo|table|obstacles|fig5|score|train_tl|train_t|train_l|export|mc_table) echo "== $step ($(date -u +%H:%M) UTC)"; "step_$step" ;;
     *) echo "unknown step $step" >&2; exit 2 ;;
