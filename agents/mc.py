@@ -16,18 +16,18 @@ from __future__ import annotations
 import io
 import json
 import zipfile
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
 from dgbench.agent import ACTION_HIGH, ACTION_LOW, Agent, MetaParams, Observation
+from dgbench.agent.mc_record import RECORD_NAME, shipped_path
 
 NAMES = ("look_ahead", "time_budget")
 
 
 def default_checkpoint(variant: str) -> Path:
-    return Path(str(resources.files("dgbench").joinpath("data", "mc", f"{variant}.zip")))
+    return shipped_path(variant)
 
 
 def _torch():
@@ -51,7 +51,7 @@ def load_actor(path: str | Path, variant: str) -> tuple[object, dict]:
 
     try:
         with zipfile.ZipFile(path) as z:
-            meta = json.loads(z.read("dgbench_mc.json"))
+            meta = json.loads(z.read(RECORD_NAME))
             state = torch.load(io.BytesIO(z.read(ACTOR_FILE)), map_location="cpu", weights_only=True)
     except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, RuntimeError) as e:
         raise ValueError(f"{path}: not a dgbench meta-controller checkpoint ({e})") from None

@@ -201,6 +201,33 @@ def test_exported_checkpoint_is_slim_and_acts_the_same(tiny_run, tmp_path):
     assert snapshot_due(999, 1000) and snapshot_due(990, 2003) and not snapshot_due(1000, 1999) and not snapshot_due(5, 5)
 
 
+def test_the_record_says_how_it_was_trained_and_the_leaderboard_names_it(tiny_run, tmp_path):
+    """The checkpoint's record carries its command, commit, running success and dgbench version;
+    LEADERBOARD.md's lines name a shipped checkpoint with its schedule beside the paper's, and
+    say which are not shipped."""
+    from dgbench import __version__
+    from dgbench.agent.mc_record import leaderboard_lines
+    from dgbench.learning.mc_train import export_actor
+
+    out, _, second = tiny_run
+    meta = read_meta(out / "checkpoint.zip")
+    assert meta["command"] == "dgbench train mc --variant tl --episodes 1000000 --seed 0 --std-every 5000 --workers 1"
+    assert meta["dgbench_version"] == __version__ and len(meta["commit"]) in (0, 40)
+    assert meta["running_success"] == pytest.approx(second.success_rate)
+    slim = export_actor(out / "checkpoint.zip", tmp_path / "tl.zip")
+    lines = leaderboard_lines({"tl": slim, "t": tmp_path / "t.zip"})
+    assert "- `mc_t`: not shipped yet (dgbench/data/mc/t.zip)" in lines
+    (tl,) = [line for line in lines if line.startswith("- `mc_tl`")]
+    assert f"{meta['episodes']:,} episodes" in tl and "every 5,000 episodes (the paper's)" in tl and meta["command"] in tl
+    (tmp_path / "bad.zip").write_text("not a zip")
+    assert "not a dgbench meta-controller checkpoint" in leaderboard_lines({"l": tmp_path / "bad.zip"})[-1]
+    meta["std_every"] = 500
+    from dgbench.agent.mc_record import schedule_text
+
+    assert schedule_text(meta) == ("std from 1 down by 0.05 every 500 episodes "
+                                   "(compressed 10x against the paper's 5,000 and 150,000 episodes)")
+
+
 def test_agent_without_checkpoint_says_how_to_make_one():
     from dgbench_agents.mc import MCTLAgent
 

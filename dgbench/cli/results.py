@@ -40,6 +40,7 @@ def score(results_dir, against, exclude_mismatched, leaderboard, plot) -> None:
     except ResultsError as e:
         _fail(str(e))
     render_scores(console, s)
+    from ..agent.mc_record import leaderboard_lines as mc_lines
     from ..agent.tuned import leaderboard_lines
 
     pairs = None
@@ -56,7 +57,7 @@ def score(results_dir, against, exclude_mismatched, leaderboard, plot) -> None:
     try:
         if plot and s.num_rows:
             figure = draw_leaderboard(s, leaderboard.parent / "leaderboard.png", paper)
-        write_leaderboard(leaderboard, s, paper, notes=leaderboard_lines(), figure=figure.name if figure else None,
+        write_leaderboard(leaderboard, s, paper, notes=[*leaderboard_lines(), "", *mc_lines()], figure=figure.name if figure else None,
                           paired_table=pairs)
     except OSError as e:
         _fail(f"cannot write the leaderboard at {leaderboard} ({e.strerror or e}); pass --leaderboard elsewhere")

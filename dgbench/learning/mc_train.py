@@ -43,11 +43,13 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from .. import __version__
 from ..agent import ACTION_HIGH, ACTION_LOW
+from ..agent.mc_record import RECORD_NAME
 
 VARIANTS = ("t", "l", "tl")
 CONTROLS = {"tl": (0, 1), "t": (1,), "l": (0,)}  # which of (T_L, T_T) each variant's policy outputs
-META_NAME = "dgbench_mc.json"
+META_NAME = RECORD_NAME
 RUNNING = 1000  # the paper's running success window, episodes
 LOG_COLUMNS = ("episode", "outcome", "success", "steps", "wall_time", "std", "running_success")
 
@@ -154,6 +156,29 @@ class TrainResult:
     steps: int
     resumed_from: int  # steps of the checkpoint it resumed from (0 for a fresh run)
     success_rate: float  # over the last RUNNING episodes
+
+
+def command_of(config: TrainConfig, fixed: dict, every: int) -> str:
+    """The `dgbench train mc` command that trains (or resumes) this run, its fixed value spelled
+    out; the folder and executor are left out (the weights do not depend on them; the workers,
+    whose seeds they do depend on, are not)."""
+    cmd = f"dgbench train mc --variant {config.variant} --episodes {config.episodes} --seed {config.seed} --std-every {every}"
+    for name in ("look_ahead", "time_budget"):
+        if name in fixed:
+            cmd += f" --fixed-{name.replace('_', '-')} {fixed[name]:g}"
+    return cmd + f" --workers {config.workers}"
+
+
+def _commit() -> str:
+    """The git commit of this package's checkout, or "" outside one."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
+                             text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    return out.stdout.strip() if out.returncode == 0 else ""
 
 
 def read_meta(path: str | os.PathLike) -> dict:
@@ -301,11 +326,15 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
         clock = {"mark": time.perf_counter()}
         counts = np.zeros(config.workers, np.int64)
         saved = [len(rows)]  # episodes at the last save
+        commit = _commit()  # of the code this (resumed) run trains with
 
         def save():
+            recent = [r["success"] for r in rows[-RUNNING:]]
             m = {"format": "dgbench.mc/1", "variant": config.variant, "fixed": fixed, "episodes": len(rows),
                  "steps": int(model.num_timesteps), "seed": config.seed, "setup": config.setup, "std_every": every,
-                 "controls": [["look_ahead", "time_budget"][i] for i in CONTROLS[config.variant]], **spent}
+                 "controls": [["look_ahead", "time_budget"][i] for i in CONTROLS[config.variant]], **spent,
+                 "running_success": float(np.mean(recent)) if recent else None,
+                 "command": command_of(config, fixed, every), "commit": commit, "dgbench_version": __version__}
             _write_log(rows, log_path)  # the log first: a checkpoint never counts episodes the log lacks
             _atomic_save(model, ckpt, m)
             if snapshot_due(saved[0], len(rows)):

@@ -1,0 +1,75 @@
+"""The record a trained meta-controller carries, read without torch.
+
+A checkpoint of `dgbench train mc` (and the slim copy `dgbench train export-mc` ships as the
+package's ``data/mc/<variant>.zip``) is a zip holding the actor's weights and ``dgbench_mc.json``:
+the variant, its controls and fixed value, the schedule (``std_every``), episodes, steps, seed,
+the running success rate, the command and commit that trained it and the dgbench version. The
+``mc_*`` agents load the weights (`agents/mc.py`); the leaderboard names what is shipped from
+here, with the schedule beside the paper's.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from importlib import resources
+from pathlib import Path
+
+RECORD_NAME = "dgbench_mc.json"  # the record's member in a checkpoint zip
+VARIANTS = ("tl", "t", "l")
+PAPER_STD_EVERY = 5000  # the paper's schedule: std from 1 down by 0.05 every 5,000 episodes ...
+PAPER_EPISODES = 150_000  # ... to 0.05, then on to 150,000 episodes
+
+
+def shipped_path(variant: str) -> Path:
+    """The package's checkpoint of ``mc_<variant>`` (which may not exist yet)."""
+    return Path(str(resources.files("dgbench").joinpath("data", "mc", f"{variant}.zip")))
+
+
+def read_record(path: str | Path) -> dict:
+    """The record inside a checkpoint zip; ValueError naming the file and what is wrong."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            return json.loads(z.read(RECORD_NAME))
+    except (OSError, zipfile.BadZipFile, KeyError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: not a dgbench meta-controller checkpoint ({e})") from None
+
+
+def schedule_text(record: dict) -> str:
+    """The exploration schedule of a record, beside the paper's."""
+    every = int(record.get("std_every", PAPER_STD_EVERY))
+    text = f"std from 1 down by 0.05 every {every:,} episodes"
+    if every == PAPER_STD_EVERY:
+        return text + " (the paper's)"
+    return text + f" (compressed {PAPER_STD_EVERY / every:g}x against the paper's {PAPER_STD_EVERY:,} and {PAPER_EPISODES:,} episodes)"
+
+
+def leaderboard_lines(paths: dict[str, Path] | None = None) -> list[str]:
+    """Markdown lines naming each shipped meta-controller, its training and schedule, for LEADERBOARD.md."""
+    paths = paths or {v: shipped_path(v) for v in VARIANTS}
+    out = ["Trained meta-controllers (what the `mc_*` agents load by default):", ""]
+    for variant, path in paths.items():
+        name = f"dgbench/data/mc/{Path(path).name}"
+        if not Path(path).exists():
+            out.append(f"- `mc_{variant}`: not shipped yet ({name})")
+            continue
+        try:
+            r = read_record(path)
+        except ValueError as e:
+            out.append(f"- `mc_{variant}`: {str(e).replace(str(path), name)}")
+            continue
+        success = r.get("running_success")
+        parts = [f"{int(r.get('episodes', 0)):,} episodes", schedule_text(r), f"seed {r.get('seed', '?')}"]
+        if success is not None:
+            parts.append(f"running success {float(success):.3f} over its last 1,000 training episodes")
+        if r.get("command"):
+            parts.append(f"`{r['command']}`")
+        if r.get("commit"):
+            parts.append(f"commit {str(r['commit'])[:10]}")
+        if r.get("dgbench_version"):
+            parts.append(f"dgbench {r['dgbench_version']}")
+        out.append(f"- `mc_{variant}` ({name}): " + "; ".join(parts))
+    return out
+
+
+__all__ = ["PAPER_EPISODES", "PAPER_STD_EVERY", "RECORD_NAME", "leaderboard_lines", "read_record", "schedule_text", "shipped_path"]
