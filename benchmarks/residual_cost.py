@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 import dgbench  # noqa: F401  first: it pins the numerics before numpy loads (dgbench/numerics.py)
@@ -29,19 +28,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 CHUNK = 50
 
 
-def _best(fn, qs, repeat: int) -> float:
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        for q in qs:
-            fn(q)
-        best = min(best, time.perf_counter() - t0)
-    return best
-
-
 def main() -> None:
     import numpy as np
     from broad_phase_reference import NumpyBroadPhase
+    from collision_checks import _time as _best  # best of `repeat` timings of fn over qs
     from test_broad_phase import _boundary, _near_obstacles
 
     from dgbench.collision.broad_phase import Residual
