@@ -127,7 +127,19 @@ commit() {
   for p in results docs dgbench/data/tuned dgbench/data/mc LEADERBOARD.md leaderboard.png; do
     [ -e "$p" ] && paths+=("$p")  # one missing path would make git add (and so the commit) do nothing
   done
+  # A run in progress is carried to the next session too: its parts, packed into one (the
+  # store's pack is safe beside the writers), are committed though *.parts/ is ignored; once
+  # the run consolidates, the next commit records their removal.
+  python - <<'PY' || true
+import glob
+from pathlib import Path
+from dgbench.results.store import PARTS_SUFFIX, ResultStore
+for d in sorted(glob.glob(f"results/*/*{PARTS_SUFFIX}")):
+    d = Path(d)
+    ResultStore("results", d.parent.name, d.name[: -len(PARTS_SUFFIX)]).pack()
+PY
   git add -- "${paths[@]}" 2>/dev/null || true
+  git add -f -- results/*/*.parts/*-packed-* 2>/dev/null || true
   for _ in 1 2 3; do
     if git diff --cached --quiet -- "${paths[@]}"; then return 0; fi
     git commit -q -m "Baselines at 0.3.0: outputs so far ($(date -u +%H:%M) UTC; benchmarks/campaign.sh)" -- "${paths[@]}" && return 0

@@ -148,6 +148,45 @@ def test_done_ids_and_sorted_consolidation(tmp_path):
     assert its.column("trial_id").to_pylist() == [0] * 3 + [1] * 3 + [3] * 3 + [4] * 3
 
 
+def test_pack_merges_the_parts_into_one_and_consolidates_to_the_same_rows(tmp_path):
+    def stored(store):
+        trials, its = store.read()
+        return repr((trials.to_pylist(), its.to_pylist()))  # repr: NaN equals NaN
+
+    store = ResultStore(tmp_path, SETUP, AGENT, meta())
+    assert store.pack() is None
+    store.append([trial(5)], iters(5))
+    only = store.pack()
+    assert only is not None and only.exists()  # one part is left as it is
+    for tid in (2, 9, 0):
+        store.append([trial(tid)], iters(tid, n=tid + 1))
+    before = stored(store)
+    packed = store.pack()
+    assert sorted(p.name for p in store.parts_dir.iterdir()) == sorted(
+        [packed.name, packed.name.replace(".trials.parquet", ".iterations.parquet")])
+    assert stored(store) == before and store.done_ids() == {0, 2, 5, 9}
+    store.append([trial(1)], iters(1))  # a writer goes on beside packs
+    assert store._trial_parts()[0] == packed  # the packed part sorts before the parts to come
+    store.pack()
+    assert len(store._trial_parts()) == 1
+    trials, its = store.consolidate()
+    assert trials.column("trial_id").to_pylist() == [0, 1, 2, 5, 9]
+    assert its.column("trial_id").to_pylist() == [0] + [1] * 3 + [2] * 3 + [5] * 3 + [9] * 10
+
+
+def test_a_pack_killed_before_it_deleted_the_parts_loses_and_duplicates_nothing(tmp_path):
+    store = ResultStore(tmp_path, SETUP, AGENT, meta())
+    for tid in (3, 1):
+        store.append([trial(tid)], iters(tid))
+    saved = tmp_path / "saved_parts"
+    shutil.copytree(store.parts_dir, saved)
+    store.pack()
+    shutil.copytree(saved, store.parts_dir, dirs_exist_ok=True)  # the old parts are back beside the packed one
+    assert len(store._trial_parts()) == 3
+    trials, its = store.consolidate()
+    assert trials.column("trial_id").to_pylist() == [1, 3] and its.num_rows == 6
+
+
 def test_duplicates_keep_the_first_copy(tmp_path):
     store = ResultStore(tmp_path, SETUP, AGENT)
     store.append([trial(7)], iters(7, n=2))

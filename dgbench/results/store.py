@@ -484,7 +484,35 @@ class ResultStore:
             sources.append((read_table(part), it))
         return _merge(sources)
 
-    # -- consolidation
+    # -- packing and consolidation
+
+    def pack(self) -> Path | None:
+        """Merge the parts present now into one `<oldest timestamp>-packed-…` part; return it.
+
+        Safe beside active writers: their new parts are left alone, the packed part is written
+        (iterations first, then trials) before the parts it replaces are deleted, and a crash
+        in between leaves two copies of the same rows, which the merge rule reads as one. A run
+        of thousands of one-trial parts becomes two small files that a repository can carry
+        from one machine to the next, so that a long run resumes where it stopped.
+        """
+        parts = self._trial_parts()
+        if len(parts) < 2:
+            return parts[0] if parts else None
+        sources = []
+        for part in parts:
+            ip = self._iterations_of(part)
+            sources.append((read_table(part), read_table(ip, ITERATION_SCHEMA) if ip.exists() else ITERATION_SCHEMA.empty_table()))
+        trials, iters = _merge(sources)
+        # Named by the oldest part's timestamp, so that it sorts before the parts still to come.
+        stem = f"{parts[0].name.split('-')[0]}-packed-{uuid.uuid4().hex[:8]}"
+        packed = self.parts_dir / f"{stem}.trials{TRIALS_SUFFIX}"
+        write_parquet(iters, self._iterations_of(packed))
+        write_parquet(trials, packed)  # the commit, as in append
+        for part in parts:  # the rows now live in the packed part: delete the old copies
+            self._iterations_of(part).unlink(missing_ok=True)
+            part.unlink(missing_ok=True)
+        _fsync_dir(self.parts_dir)
+        return packed
 
     def consolidate(self) -> tuple[pa.Table, pa.Table]:
         """Merge parts into the final files (sorted, first copy of a trial wins); return them.
