@@ -206,9 +206,12 @@ def profile(setup: str, agent_name: str, params: dict, n_trials: int, progress: 
     trials = load_setup(setup).trials[:n_trials]
     robot_urdf()  # as the runner's worker does before it forks episodes
     try:
-        from dgbench.collision.planning_scene import warm_up
-    except ImportError:  # a baseline from before warm_up existed
-        warm_up = None
+        from dgbench.pipeline.episode import warm_up
+    except ImportError:
+        try:  # a baseline from before the pipeline's warm_up
+            from dgbench.collision.planning_scene import warm_up
+        except ImportError:  # a baseline from before warm_up existed
+            warm_up = None
     if warm_up is not None:
         warm_up()
     try:  # as the runner's worker: the world's base and a scene built once, copied into each fork

@@ -115,14 +115,12 @@ class _Worker:
         # The agent is built where it runs: here, or (the default) only in its confined process.
         self.agent = spec.agent.build() if spec.agent_process == "none" else None
         self.host = AgentProcess(spec.agent, spec.limits) if spec.agent_process == "sandbox" else None
-        from .collision.planning_scene import warm_up
+        from .pipeline.episode import Prebuilt, warm_up
         from .sim.assets import robot_urdf
         from .sim.robot import Robot  # noqa: F401  (warm the URDF cache before forking)
 
         robot_urdf()
         warm_up()
-        from .pipeline.episode import Prebuilt
-
         # Built once here, copied into every forked episode untouched (the parent never steps it).
         self.prebuilt = Prebuilt.build()
 

@@ -268,11 +268,14 @@ class PlanningScene:
 
 def warm_up() -> None:
     """Do once in a process what every planning scene would otherwise do first: fit the
-    links' spheres (memoised) and load the compiled broad-phase test (about 1 s together).
-    A worker calls this before it forks its episodes, which then inherit both."""
+    links' spheres (memoised) and load the compiled broad-phase tests, the recording one
+    included (about 1 s together). A worker calls this (through
+    :func:`dgbench.pipeline.episode.warm_up`) before it forks its episodes, which then inherit
+    both; a test loaded in a forked episode would be loaded again in the next."""
     with PlanningScene() as scene:
         scene.is_valid(np.zeros(6))
         scene.first_invalid(np.zeros((2, 6)))
+        scene.broad_phase.residual(np.zeros(6))
 
 
 __all__ = ["COMPACT_AFTER", "ObstacleUpdate", "PlanningScene", "warm_up"]

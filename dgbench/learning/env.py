@@ -135,8 +135,7 @@ class _Parts:
         from ..sim.assets import import_pybullet_quietly
 
         import_pybullet_quietly()
-        from ..collision.planning_scene import warm_up
-        from ..pipeline.episode import Prebuilt
+        from ..pipeline.episode import Prebuilt, warm_up
         from ..scenario.grasps import load_grasps
         from ..sim.clearance import RobotClearance
 

@@ -32,7 +32,9 @@ import numpy as np
 from ..agent import Agent, AgentError, EpisodeInfo, GraspSearch, IterationState, Observation, pad_obstacles, sanitize
 from ..agent.observation import MAX_OBSTACLES
 from ..collision.planning_scene import PlanningScene
+from ..collision.planning_scene import warm_up as warm_up_collision
 from ..geometry import matrix_to_quat
+from ..kinematics import fk_tool0, ik_tool0
 from ..results.store import IterationRow, TrialRow
 from ..scenario.format import Trial
 from ..scenario.grasps import Grasp
@@ -43,7 +45,7 @@ from .execution import PathFollower, grasp_ready
 from .grasp_planner import GraspChoice, GraspPlanner, pose_matrix
 from .grasping import STEPS_PER_FRAME, execute_grasp
 from .learned_predictor import default_predictor
-from .motion_planner import check_edge
+from .motion_planner import check_edge, edge_configurations
 from .perception import SIZE_NOISE, Perception
 from .predictor import ConstantVelocity, Predictor, fit_velocity
 from .tools import MeteredTools, plan_charged, predict_charged
@@ -61,6 +63,17 @@ def inflated(obstacles, margin: float):
         narrow = o.narrow_width + 2 * margin if o.shape == "trapezoid" else 0.0
         out.append(type(o)(o.shape, o.position, o.orientation, size, narrow))
     return tuple(out)
+
+
+def warm_up() -> None:
+    """Load, once in a worker before it forks its episodes, the compiled code an episode
+    calls: the collision tests, the IK and the planner's edge interpolation. Numba loads a
+    function from its disk cache at its first call in a process, about 30 ms each; a
+    function first called inside a forked episode is loaded again by every episode."""
+    warm_up_collision()
+    q = np.array([0.3, -1.1, 1.2, -0.6, 0.9, 0.2])
+    ik_tool0(fk_tool0(q), q)
+    edge_configurations(np.zeros(6), q)
 
 
 @dataclass(frozen=True)
