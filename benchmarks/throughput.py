@@ -220,6 +220,9 @@ def profile(setup: str, agent_name: str, params: dict, n_trials: int, progress: 
         prebuilt = Prebuilt.build()
     except ImportError:
         prebuilt = None
+    # One episode untimed first: numba's disk cache of a fresh checkout (a baseline's worktree)
+    # is filled by the first process that compiles, so that both sides load, not compile.
+    _forked(_child, trials[0], setup, agent, spec.label, grasps, prebuilt)
     rows = []
     t0 = time.perf_counter()
     with Progress(transient=True, disable=not progress) as bar:

@@ -150,7 +150,7 @@ class PlanningScene:
                     )
                 moved += 1
             else:
-                body = create_obstacle(self.client, o)
+                body = create_obstacle(self.client, o, visual=False)
                 created += 1
             bodies.append(body)
         removed = 0
@@ -178,7 +178,7 @@ class PlanningScene:
         self.robot = Robot(self.client)
         if self._gripper_angle:
             self.robot.gripper.reset_angle(self._gripper_angle)
-        self._bodies = [create_obstacle(self.client, o) for o in self._obstacles]
+        self._bodies = [create_obstacle(self.client, o, visual=False) for o in self._obstacles]
         self._body_obstacles, self._stale = list(self._obstacles), False
         self.bodies_created = 0
         self.broad_phase = self._broad_phase()

@@ -77,29 +77,36 @@ def create_object(
     return body
 
 
-def create_obstacle(client: int, obstacle: Obstacle) -> int:
-    """A static body (mass 0) for `obstacle`; trapezoids become a convex hull of 8 vertices."""
+def create_obstacle(client: int, obstacle: Obstacle, visual: bool = True) -> int:
+    """A static body (mass 0) for `obstacle`; trapezoids become a convex hull of 8 vertices.
+
+    ``visual=False``: no visual shape, for the planning scenes' clients, which only answer
+    contact queries and are never drawn (an episode creates bodies there every few
+    iterations, and a trapezoid's visual costs a hull triangulation)."""
     sx, sy, sz = obstacle.size
+    vis = -1
     if obstacle.shape == "box":
         geometry = {"shapeType": p.GEOM_BOX, "halfExtents": [sx / 2, sy / 2, sz / 2]}
         col = p.createCollisionShape(physicsClientId=client, **geometry)
-        vis = p.createVisualShape(rgbaColor=OBSTACLE_RGBA, physicsClientId=client, **geometry)
+        if visual:
+            vis = p.createVisualShape(rgbaColor=OBSTACLE_RGBA, physicsClientId=client, **geometry)
     elif obstacle.shape == "cylinder":
         if not np.isclose(sx, sy):
             raise ValueError(f"cylinder obstacle must have size (2r, 2r, h), got {obstacle.size}")
         col = p.createCollisionShape(p.GEOM_CYLINDER, radius=sx / 2, height=sz, physicsClientId=client)
-        vis = p.createVisualShape(p.GEOM_CYLINDER, radius=sx / 2, length=sz, rgbaColor=OBSTACLE_RGBA, physicsClientId=client)
+        if visual:
+            vis = p.createVisualShape(p.GEOM_CYLINDER, radius=sx / 2, length=sz, rgbaColor=OBSTACLE_RGBA, physicsClientId=client)
     elif obstacle.shape == "trapezoid":
         verts = trapezoid_vertices(obstacle)
-        tris = convex_hull(verts)[2]
         col = p.createCollisionShape(p.GEOM_MESH, vertices=verts.tolist(), physicsClientId=client)
-        vis = p.createVisualShape(
-            p.GEOM_MESH,
-            vertices=verts.tolist(),
-            indices=tris.ravel().tolist(),
-            rgbaColor=OBSTACLE_RGBA,
-            physicsClientId=client,
-        )
+        if visual:
+            vis = p.createVisualShape(
+                p.GEOM_MESH,
+                vertices=verts.tolist(),
+                indices=convex_hull(verts)[2].ravel().tolist(),
+                rgbaColor=OBSTACLE_RGBA,
+                physicsClientId=client,
+            )
     else:
         raise ValueError(f"unknown obstacle shape {obstacle.shape!r}")
     body = p.createMultiBody(

@@ -33,7 +33,7 @@ class RobotClearance:
                 for b in self._bodies.values():
                     p.removeBody(b, physicsClientId=self.client)
                 self._bodies.clear()
-            self._bodies[o] = create_obstacle(self.client, o)
+            self._bodies[o] = create_obstacle(self.client, o, visual=False)  # contact queries only
         return self._bodies[o]
 
     def __call__(self, q: Sequence[float], obstacles: Sequence[Obstacle]) -> bool:
