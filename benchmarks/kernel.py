@@ -1,7 +1,7 @@
 """The broad phase's compiled kernel on an episode's own configurations: time per call, verdicts.
 
 Records every configuration the planning scene hands the compiled kernel
-(``sphere_kernel.classify``, via ``BroadPhase.classify_within`` and ``classify_run``) during
+(``sphere_kernel.classify``, via ``BroadPhase.within_residual`` and ``run_residual``) during
 real episodes (the first ``--trials`` trials of ``--setup`` with ``--agent``, forked and seeded like
 the runner's), with the kernel arguments of its scene, then replays them through the
 kernel alone: CPU time per call (process time, best of ``--repeat``, since the machine is
@@ -80,26 +80,29 @@ def record(setup: str, agent_name: str, n_trials: int, path: Path) -> int:
 def _recording() -> list:
     """Wrap the broad phase's compiled entry points so that they log (q, args) as they answer."""
     from dgbench.collision import broad_phase
-    from dgbench.collision.sphere_kernel import FREE
+    from dgbench.collision.sphere_kernel import COLLIDING, FREE, UNDECIDED
 
     calls: list = []
     bp = broad_phase.BroadPhase
-    within, run = bp.classify_within, bp.classify_run
+    within, run = bp.within_residual, bp.run_residual
 
-    def classify_within(self, q, limits):
+    def code(v) -> int:  # the kernel's verdict behind the answer (a Residual: UNDECIDED)
+        return FREE if v is True else COLLIDING if v is False else UNDECIDED
+
+    def within_residual(self, q, limits):
         v = within(self, q, limits)
         if (abs(q) <= limits).all():  # outside the limits the kernel is not asked
-            calls.append((q.copy(), self._args, v))
+            calls.append((q.copy(), self._args, code(v)))
         return v
 
-    def classify_run(self, qs, start, stop, limits):
+    def run_residual(self, qs, start, stop, limits):
         j, v = run(self, qs, start, stop, limits)
         calls.extend((qs[i].copy(), self._args, FREE) for i in range(start, j))
         if j < stop and (abs(qs[j]) <= limits).all():
-            calls.append((qs[j].copy(), self._args, v))
+            calls.append((qs[j].copy(), self._args, code(v)))
         return j, v
 
-    bp.classify_within, bp.classify_run = classify_within, classify_run
+    bp.within_residual, bp.run_residual = within_residual, run_residual
     return calls
 
 

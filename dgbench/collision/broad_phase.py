@@ -575,6 +575,8 @@ class BroadPhase:
         self._k_obs_half = np.ascontiguousarray(self._obs_half[:, 0])
         self._k_kinds = np.array([_KINDS[o.shape] for o in obstacles], dtype=np.int64)
         self._args = self._kernel_args()
+        # The record the recording calls fill; zero between calls (a FREE verdict writes nothing).
+        self._rec = np.zeros(sphere_kernel.record_size(len(self.link_frame), self._n_obstacles), dtype=np.int64)
 
     # ------------------------------------------------------------------ what is left
 
@@ -593,11 +595,28 @@ class BroadPhase:
         """One configuration (6,): True (certainly free), False (certainly colliding), or the
         tests of ``Robot.in_collision`` that the compiled certificates left (for PyBullet):
         :meth:`classify`'s verdict, with what an UNDECIDED one left recorded."""
+        return self._verdict(sphere_kernel.classify_recorded(np.asarray(q, dtype=np.float64), *self._args, self._rec))
+
+    def within_residual(self, q: np.ndarray, limits: np.ndarray) -> bool | Residual:
+        """:meth:`residual` for q (6,) inside the joint limits [-limits, limits], else False;
+        one compiled call (the planning scene's check)."""
+        return self._verdict(sphere_kernel.classify_within_recorded(q, limits, *self._args, self._rec))
+
+    def run_residual(self, qs: np.ndarray, start: int, stop: int, limits: np.ndarray) -> tuple[int, bool | Residual]:
+        """:meth:`classify_run`, with the row it stops at answered as :meth:`within_residual`
+        answers it: (stop, True) when all rows are certified free."""
+        j, verdict = sphere_kernel.classify_run_recorded(qs, start, stop, limits, *self._args, self._rec)
+        return j, self._verdict(verdict)
+
+    def _verdict(self, verdict: int) -> bool | Residual:
+        """The kernel's verdict, an UNDECIDED one as the tests its record left; the record zeroed."""
+        if verdict == sphere_kernel.FREE:
+            return True
+        rec = self._rec
+        if verdict == sphere_kernel.COLLIDING:
+            rec[:] = 0  # pairs recorded before the collision was certified
+            return False
         n_links, n_boxes = len(self.link_frame), self._n_obstacles + 1
-        rec = np.zeros(sphere_kernel.record_size(n_links, self._n_obstacles), dtype=np.int64)
-        verdict = sphere_kernel.classify_recorded(np.asarray(q, dtype=np.float64), *self._args, rec)
-        if verdict != sphere_kernel.UNDECIDED:
-            return verdict == sphere_kernel.FREE
         boxes = rec[: n_links * n_boxes].reshape(n_links, n_boxes)
         links, obstacles = np.nonzero(boxes[:, : self._n_obstacles])
         pairs = tuple(zip(links.tolist(), obstacles.tolist()))  # sorted by link, then obstacle
@@ -605,6 +624,7 @@ class BroadPhase:
         left = {self._pair_of_links[(a, b)] for a, b in zip(*np.nonzero(rec[n_links * n_boxes : -8].reshape(n_links, n_links)))}
         for f in np.flatnonzero(rec[-8:]).tolist():
             left.update(self._base_plane_pairs.get(f, ()))
+        rec[:] = 0
         return Residual(pairs, tuple(sorted(left)), ground)
 
     def _kernel_args(self) -> tuple:

@@ -41,7 +41,6 @@ from ..scenario.obstacle import Obstacle
 from ..sim.bodies import create_obstacle
 from ..sim.robot import Robot
 from .broad_phase import BroadPhase, LinkShape
-from .sphere_kernel import FREE, UNDECIDED
 
 # Bodies created (since the last reset) after which the client is reset to return PyBullet's
 # leaked memory: 2000 bodies are about 7 MB; a rebuild costs about 40 ms.
@@ -202,10 +201,7 @@ class PlanningScene:
         q = np.asarray(q, dtype=float)
         if q.shape != (6,):
             raise ValueError(f"a configuration has shape (6,), got {q.shape}")
-        verdict = self.broad_phase.classify_within(q, JOINT_UPPER)  # outside the limits: COLLIDING
-        if verdict != UNDECIDED:
-            return verdict == FREE
-        return self._decided(q, self.broad_phase.residual(q))
+        return self._decided(q, self.broad_phase.within_residual(q, JOINT_UPPER))  # outside the limits: False
 
     def _decided(self, q: np.ndarray, verdict) -> bool:
         """Collision free, from the broad phase's verdict and PyBullet for what it left
@@ -231,12 +227,12 @@ class PlanningScene:
         stop = min(len(qs), int(limit))
         bp, i = self.broad_phase, 0
         while i < stop:
-            j, verdict = bp.classify_run(qs, i, stop, JOINT_UPPER)
+            j, verdict = bp.run_residual(qs, i, stop, JOINT_UPPER)
             if j == stop:
                 break
             self.checks += j + 1 - i
-            if verdict != UNDECIDED or not self._decided(qs[j], bp.residual(qs[j])):
-                return j + 1, False  # COLLIDING here means invalid (limits or a contact)
+            if not self._decided(qs[j], verdict):
+                return j + 1, False  # False here means invalid (limits or a contact)
             i = j + 1
         self.checks += stop - i
         return stop, True

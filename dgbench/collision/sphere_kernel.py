@@ -658,10 +658,17 @@ def classify_recorded(q, floats, ints, obs_h, obs_half, kinds, rec):
 def classify_within(q, limits, floats, ints, obs_h, obs_half, kinds):
     """:func:`classify` for q (6,) inside the joint limits [-limits, limits], else COLLIDING
     (invalid): the planning scene's whole usual case in one compiled call."""
+    return classify_within_recorded(q, limits, floats, ints, obs_h, obs_half, kinds, None)
+
+
+@njit(cache=True, nogil=True)
+def classify_within_recorded(q, limits, floats, ints, obs_h, obs_half, kinds, rec):
+    """:func:`classify_within`, recording in ``rec`` (as :func:`classify_recorded`) what an
+    UNDECIDED verdict leaves: the caller gets PyBullet's tests without a second call."""
     for j in range(6):
         if q[j] < -limits[j] or q[j] > limits[j]:
             return COLLIDING
-    return classify(q, floats, ints, obs_h, obs_half, kinds)
+    return classify_recorded(q, floats, ints, obs_h, obs_half, kinds, rec)
 
 
 @njit(cache=True, nogil=True)
@@ -672,12 +679,20 @@ def classify_run(qs, start, stop, limits, floats, ints, obs_h, obs_half, kinds):
     outside the joint limits [-limits, limits] is COLLIDING, i.e. invalid), or (stop, FREE).
     One call for a whole edge: the per-call overhead is paid once.
     """
+    return classify_run_recorded(qs, start, stop, limits, floats, ints, obs_h, obs_half, kinds, None)
+
+
+@njit(cache=True, nogil=True)
+def classify_run_recorded(qs, start, stop, limits, floats, ints, obs_h, obs_half, kinds, rec):
+    """:func:`classify_run`, recording in ``rec`` what the row it stops at left, if UNDECIDED
+    (a FREE row records nothing: only a pair no certificate decided is recorded, and then
+    the verdict is not FREE)."""
     for i in range(start, stop):
         q = qs[i]
         for j in range(6):
             if q[j] < -limits[j] or q[j] > limits[j]:
                 return i, COLLIDING
-        v = classify(q, floats, ints, obs_h, obs_half, kinds)
+        v = classify_recorded(q, floats, ints, obs_h, obs_half, kinds, rec)
         if v != FREE:
             return i, v
     return stop, FREE
