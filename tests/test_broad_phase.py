@@ -311,6 +311,40 @@ def test_the_kernels_residual_is_within_the_numpy_references(scene):
     assert undecided >= 50 and smaller > 0, (undecided, smaller)  # the test has cases, and the kernel takes tests away
 
 
+def test_the_recording_checks_answer_as_residual_and_leave_the_record_clean(scene):
+    """The planning scene's one-call checks (`within_residual`, `run_residual`) share one
+    record between calls: each gives `residual`'s answer (a Residual equal to it), and leaves
+    the record zeroed, also after a COLLIDING verdict that recorded pairs before it was
+    certain, so that nothing of one answer leaks into the next."""
+    from dgbench.collision.planning_scene import JOINT_UPPER
+
+    rng = np.random.default_rng(5)
+    scene.set_obstacles(inflated(load_setup("cluttered_household").trials[0].obstacles, PLANNING_MARGIN))
+    b = scene.broad_phase
+    near = _near_obstacles(scene, scene.obstacles, rng, 300)
+    qs = np.concatenate([near, _boundary(scene, near[:100], rng, 20)])
+    qs = qs[(np.abs(qs) <= JOINT_UPPER).all(axis=1)]
+    kinds = set()
+    for q in qs:
+        got = b.within_residual(q, JOINT_UPPER)
+        assert not b._rec.any()
+        want = b.residual(q)
+        assert not b._rec.any()
+        assert got == want
+        kinds.add(type(want).__name__ if not isinstance(want, bool) else str(want))
+    assert kinds == {"True", "False", "Residual"}, kinds  # all three answers were met
+    i = 0
+    while i < len(qs):  # runs over the same rows stop where the single checks say
+        j, verdict = b.run_residual(qs, i, len(qs), JOINT_UPPER)
+        assert not b._rec.any()
+        assert all(b.residual(q) is True for q in qs[i:j])
+        if j == len(qs):
+            assert verdict is True
+            break
+        assert verdict is not True and verdict == b.residual(qs[j])
+        i = j + 1
+
+
 def test_checks_answer_as_pybullet_with_the_gripper_closed(scene):
     scene.set_obstacles(inflated(load_setup("blocks_7_9").trials[0].obstacles, PLANNING_MARGIN))
     rng = np.random.default_rng(7)
