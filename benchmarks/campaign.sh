@@ -38,7 +38,26 @@ fi
 # their installed name (agents/ installs as dgbench_agents).
 mkdir -p "$HERE/.campaign" && ln -sfn "$HERE/agents" "$HERE/.campaign/dgbench_agents"
 export PYTHONPATH="$HERE/.campaign:$HERE"
-dg() { python -m dgbench.cli "$@"; }
+# Every command's wall time, appended to a committed table (a resumed command gets one line per
+# stretch; their sum is its wall time): start and end (UTC), seconds, exit status, commit, command.
+TIMES="$MAIN/results/campaign_times.tsv"
+times_line() {  # status, start, start seconds, command...
+  local rc=$1 t0=$2 s0=$3; shift 3
+  [ -e "$TIMES" ] || printf 'start\tend\tseconds\tstatus\tcommit\tcommand\n' > "$TIMES"
+  printf '%s\t%s\t%s\t%s\t%s\tdgbench %s\n' "$t0" "$(date -u +%FT%TZ)" "$(( $(date +%s) - s0 ))" "$rc" \
+    "$(git -C "$HERE" rev-parse --short HEAD)" "$*" >> "$TIMES"
+}
+dg() {
+  local t0 s0 rc=0
+  t0=$(date -u +%FT%TZ); s0=$(date +%s)
+  # A stopped campaign (kill, Ctrl-C) still records the stretch it ran, status 143 or 130.
+  trap 'times_line 143 "$t0" "$s0" "$@"; exit 143' TERM
+  trap 'times_line 130 "$t0" "$s0" "$@"; exit 130' INT
+  python -m dgbench.cli "$@" || rc=$?
+  trap - TERM INT
+  times_line "$rc" "$t0" "$s0" "$@"
+  return "$rc"
+}
 # Tuning and sweep outputs land in main through links, so that the files they write record
 # paths relative to the repository (results/tuning/...), not this machine's folders.
 # (The worktree's checked-out copy of those folders is replaced by the link; nothing is
