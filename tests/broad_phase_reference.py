@@ -168,3 +168,24 @@ class NumpyBroadPhase:
         F, W = self._frames(q)
         near_obstacle = self._near_obstacles(self._obs_h @ self._to_world(q[0]), W)
         return self._decide(q, F, W, near_obstacle, None, obstacle_test)
+
+
+def obstacle_rows_numpy(obstacles) -> tuple[np.ndarray, np.ndarray]:
+    """`broad_phase._obstacle_rows` as numpy computed it until it moved to Python floats: the
+    reference it must equal to the bit."""
+    n = len(obstacles)
+    q = np.array([o.orientation for o in obstacles], dtype=float)
+    x, y, z, w = (q / np.linalg.norm(q, axis=1, keepdims=True)).T
+    R = np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=-1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=-1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1),
+        ],
+        axis=-2,
+    )  # (n, 3, 3)
+    RT = np.swapaxes(R, 1, 2)
+    p = np.array([o.position for o in obstacles], dtype=float)
+    rows = np.concatenate([RT, -(RT @ p[:, :, None])], axis=2).reshape(3 * n, 4)
+    half = (np.array([o.size for o in obstacles], dtype=float) / 2).reshape(3 * n, 1)
+    return rows, half

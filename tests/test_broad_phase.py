@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pybullet as p
 import pytest
-from broad_phase_reference import NumpyBroadPhase
+from broad_phase_reference import NumpyBroadPhase, obstacle_rows_numpy
 from kinematics_reference import link_frames
 
 from dgbench import kinematics as K
@@ -250,6 +250,25 @@ def test_obstacle_boxes_contain_pybullet_shapes(scene):
 
 
 # --------------------------------------------------------------------------- answers
+
+
+def test_obstacle_rows_equal_numpys_to_the_bit():
+    """The obstacles' box rows, in Python floats, are numpy's of before bit for bit: on the
+    suites' trials and on random obstacles of every shape with unnormalised quaternions."""
+    from dgbench.scenario.format import Obstacle
+
+    rng = np.random.default_rng(3)
+    cases = [t.obstacles for s in SETUPS for t in load_setup(s).trials[:50]]
+    for _ in range(3000):
+        shape = ("box", "cylinder", "trapezoid")[rng.integers(3)]
+        size = tuple(rng.uniform(0.01, 0.4, 3).tolist())
+        if shape == "cylinder":
+            size = (size[0], size[0], size[2])
+        cases.append([Obstacle(shape, tuple(rng.uniform(-1, 1, 3).tolist()), tuple(rng.normal(0, 2, 4).tolist()), size,
+                               size[0] / 2 if shape == "trapezoid" else 0.0) for _ in range(rng.integers(1, 8))])
+    for obstacles in cases:
+        mine, ref = bp._obstacle_rows(obstacles), obstacle_rows_numpy(obstacles)
+        assert all(a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b) for a, b in zip(mine, ref))
 
 
 @pytest.mark.parametrize("setup", SETUPS)

@@ -333,28 +333,34 @@ def _ball(points: np.ndarray, iterations: int = 64, sample: int = 4096) -> tuple
 def _obstacle_rows(obstacles: Sequence[Obstacle]) -> tuple[np.ndarray, np.ndarray]:
     """The obstacles' bounding boxes (a cylinder's and a trapezoid prism's contain them):
     rows (3 n, 4) [R^T | -R^T p] mapping homogeneous world points to each box's frame, and
-    the half extents (3 n, 1)."""
+    the half extents (3 n, 1).
+
+    In Python floats, one obstacle at a time: an episode sets a scene's obstacles every
+    iteration and the transport's every frame, mostly one to a few, where numpy's per-call
+    overhead was most of the cost. The arithmetic is numpy's of before, term for term and in
+    its order (tests/test_broad_phase.py holds the two equal to the bit)."""
     for o in obstacles:
         if o.shape not in ("box", "cylinder", "trapezoid"):
             raise ValueError(f"unknown obstacle shape {o.shape!r}")
     n = len(obstacles)
     if not n:
         return np.zeros((0, 4)), np.zeros((0, 1))
-    q = np.array([o.orientation for o in obstacles], dtype=float)
-    x, y, z, w = (q / np.linalg.norm(q, axis=1, keepdims=True)).T  # as geometry.quat_to_matrix
-    R = np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=-1),
-            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=-1),
-            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1),
-        ],
-        axis=-2,
-    )  # (n, 3, 3)
-    RT = np.swapaxes(R, 1, 2)
-    p = np.array([o.position for o in obstacles], dtype=float)
-    rows = np.concatenate([RT, -(RT @ p[:, :, None])], axis=2).reshape(3 * n, 4)
-    half = (np.array([o.size for o in obstacles], dtype=float) / 2).reshape(3 * n, 1)
-    return rows, half
+    rows, half = [], []
+    for o in obstacles:
+        x, y, z, w = o.orientation
+        norm = math.sqrt(x * x + y * y + z * z + w * w)
+        x, y, z, w = x / norm, y / norm, z / norm, w / norm  # as geometry.quat_to_matrix
+        px, py, pz = o.position
+        # R^T's rows are R's columns.
+        a, b, c = 1 - 2 * (y * y + z * z), 2 * (x * y + z * w), 2 * (x * z - y * w)
+        rows.append((a, b, c, -(a * px + b * py + c * pz)))
+        a, b, c = 2 * (x * y - z * w), 1 - 2 * (x * x + z * z), 2 * (y * z + x * w)
+        rows.append((a, b, c, -(a * px + b * py + c * pz)))
+        a, b, c = 2 * (x * z + y * w), 2 * (y * z - x * w), 1 - 2 * (x * x + y * y)
+        rows.append((a, b, c, -(a * px + b * py + c * pz)))
+        sx, sy, sz = o.size
+        half += ((sx / 2,), (sy / 2,), (sz / 2,))
+    return np.array(rows, dtype=float), np.array(half, dtype=float)
 
 
 # --------------------------------------------------------------------------- tables
