@@ -187,6 +187,30 @@ def test_a_pack_killed_before_it_deleted_the_parts_loses_and_duplicates_nothing(
     assert trials.column("trial_id").to_pylist() == [1, 3] and its.num_rows == 6
 
 
+def test_a_pack_waits_for_readers_of_the_parts(tmp_path):
+    """A reader lists the parts and then reads them; a pack from another process (the
+    campaign's commit beside a running run) waits until the reader is done, so that no part
+    vanishes between the listing and the reading."""
+    store = ResultStore(tmp_path, SETUP, AGENT, meta())
+    for tid in range(3):
+        store.append([trial(tid)], iters(tid))
+    ready = tmp_path / "ready"
+    code = (f"import pathlib; from dgbench.results.store import ResultStore; pathlib.Path({str(ready)!r}).touch(); "
+            f"ResultStore({str(tmp_path)!r}, {SETUP!r}, {AGENT!r}).pack()")
+    with store._parts_lock(exclusive=False):
+        listed = store._trial_parts()
+        # A process of its own, as the campaign's (a fork would inherit this lock's file).
+        packer = subprocess.Popen([sys.executable, "-c", code])
+        deadline = time.monotonic() + 60
+        while not ready.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)  # it is at the pack now
+        assert packer.poll() is None  # and waits for the lock
+        assert store._trial_parts() == listed and all(p.exists() for p in listed)
+    assert packer.wait(timeout=60) == 0
+    assert len(store._trial_parts()) == 1 and store.done_ids() == {0, 1, 2}
+
+
 def test_duplicates_keep_the_first_copy(tmp_path):
     store = ResultStore(tmp_path, SETUP, AGENT)
     store.append([trial(7)], iters(7, n=2))

@@ -18,6 +18,8 @@ needs the simulator.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import re
@@ -439,6 +441,26 @@ class ResultStore:
 
     # -- reading
 
+    @contextlib.contextmanager
+    def _parts_lock(self, exclusive: bool):
+        """Readers of the parts (shared) against `pack` and `consolidate` (exclusive), which
+        replace parts that a reader may have listed but not yet read. Appends need no lock
+        (a new part appears whole). Without a parts folder there is nothing to guard, and a
+        folder that cannot hold the lock file (read-only) is read unguarded."""
+        if not self.parts_dir.is_dir():
+            yield
+            return
+        try:
+            f = open(self.folder / f".{self.agent}.parts.lock", "a+b")
+        except OSError:
+            if exclusive:
+                raise
+            yield
+            return
+        with f:
+            fcntl.flock(f, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+            yield  # the lock goes with the file's closing
+
     def _trial_parts(self) -> list[Path]:
         """Committed parts, oldest first (names start with a nanosecond timestamp)."""
         if not self.parts_dir.is_dir():
@@ -455,25 +477,31 @@ class ResultStore:
 
     def done_ids(self) -> set[int]:
         """Trial ids already durably recorded, in the final file or in parts."""
-        sources = self._trial_parts()
-        if self.trials_path.exists():
-            sources.insert(0, self.trials_path)
-        done: set[int] = set()
-        for src in sources:
-            try:
-                done.update(pq.read_table(src, columns=["trial_id"]).column("trial_id").to_pylist())
-            except (OSError, pa.ArrowException) as e:
-                raise ResultsError(f"{src}: cannot read parquet: {e}") from e
+        with self._parts_lock(exclusive=False):
+            sources = self._trial_parts()
+            if self.trials_path.exists():
+                sources.insert(0, self.trials_path)
+            done: set[int] = set()
+            for src in sources:
+                try:
+                    done.update(pq.read_table(src, columns=["trial_id"]).column("trial_id").to_pylist())
+                except (OSError, pa.ArrowException) as e:
+                    raise ResultsError(f"{src}: cannot read parquet: {e}") from e
         return done
 
     def read_trials(self) -> pa.Table:
         """The trial rows as consolidation would write them (final file and parts), iterations unread."""
-        sources = [(read_table(self.trials_path), ITERATION_SCHEMA.empty_table())] if self.trials_path.exists() else []
-        sources += [(read_table(part), ITERATION_SCHEMA.empty_table()) for part in self._trial_parts()]
+        with self._parts_lock(exclusive=False):
+            sources = [(read_table(self.trials_path), ITERATION_SCHEMA.empty_table())] if self.trials_path.exists() else []
+            sources += [(read_table(part), ITERATION_SCHEMA.empty_table()) for part in self._trial_parts()]
         return _merge(sources)[0]
 
     def read(self) -> tuple[pa.Table, pa.Table]:
         """(trials, iterations) as consolidation would write them, without writing anything."""
+        with self._parts_lock(exclusive=False):
+            return self._read()
+
+    def _read(self) -> tuple[pa.Table, pa.Table]:
         sources: list[tuple[pa.Table, pa.Table]] = []
         if self.trials_path.exists():
             it = read_table(self.iterations_path, ITERATION_SCHEMA) if self.iterations_path.exists() else ITERATION_SCHEMA.empty_table()
@@ -495,6 +523,10 @@ class ResultStore:
         of thousands of one-trial parts becomes two small files that a repository can carry
         from one machine to the next, so that a long run resumes where it stopped.
         """
+        with self._parts_lock(exclusive=True):
+            return self._pack()
+
+    def _pack(self) -> Path | None:
         parts = self._trial_parts()
         if len(parts) < 2:
             return parts[0] if parts else None
@@ -521,18 +553,19 @@ class ResultStore:
         file, then the parts are deleted. After a crash between any two steps, the merge rule
         (iterations come from the same source as the trial row kept) gives the same result.
         """
-        parts = self._trial_parts()
-        trials, iters = self.read()
-        meta = self.meta or self.read_meta()
-        self.folder.mkdir(parents=True, exist_ok=True)
-        write_parquet(_with_meta(iters, meta), self.iterations_path)
-        write_parquet(_with_meta(trials, meta), self.trials_path)
-        if self.parts_dir.is_dir():
-            for part in parts:
-                part.unlink(missing_ok=True)
-            for leftover in self.parts_dir.iterdir():  # orphan iteration parts, stray temporaries
-                leftover.unlink(missing_ok=True)
-            self.parts_dir.rmdir()
+        with self._parts_lock(exclusive=True):  # a pack (the campaign's commit) may be under way
+            parts = self._trial_parts()
+            trials, iters = self._read()
+            meta = self.meta or self.read_meta()
+            self.folder.mkdir(parents=True, exist_ok=True)
+            write_parquet(_with_meta(iters, meta), self.iterations_path)
+            write_parquet(_with_meta(trials, meta), self.trials_path)
+            if self.parts_dir.is_dir():
+                for part in parts:
+                    part.unlink(missing_ok=True)
+                for leftover in self.parts_dir.iterdir():  # orphan iteration parts, stray temporaries
+                    leftover.unlink(missing_ok=True)
+                self.parts_dir.rmdir()
         for final in (self.trials_path, self.iterations_path, self.run_path):
             for tmp in self.folder.glob(f".{final.name}.*.tmp"):
                 tmp.unlink(missing_ok=True)
