@@ -157,6 +157,17 @@ for d in sorted(glob.glob(f"results/*/*{PARTS_SUFFIX}")):
     d = Path(d)
     ResultStore("results", d.parent.name, d.name[: -len(PARTS_SUFFIX)]).pack()
 PY
+  # Training rewrites its checkpoint (1.4 MB) after every rollout: the watch commits it once an
+  # hour (TRAIN_EVERY seconds), so that a 2.6 h training adds a few copies to the history, not
+  # one every 10 minutes; `commit` run by hand (FORCE_TRAINING=1, the default outside watch)
+  # always includes it.
+  local stamp="$HERE/.campaign/training_committed" now
+  now=$(date +%s)
+  if [ "${FORCE_TRAINING:-1}" = 1 ] || [ ! -e "$stamp" ] || [ $(( now - $(cat "$stamp") )) -ge "${TRAIN_EVERY:-3600}" ]; then
+    echo "$now" > "$stamp"
+  else
+    paths+=(":(exclude)results/training")
+  fi
   git add -- "${paths[@]}" 2>/dev/null || true
   git add -f -- results/*/*.parts/*-packed-* 2>/dev/null || true
   for _ in 1 2 3; do
@@ -165,7 +176,7 @@ PY
     sleep 5  # another commit held the index
   done
 }
-watch() { while true; do sleep 600; (commit) || true; done; }
+watch() { while true; do sleep 600; (FORCE_TRAINING=0 commit) || true; done; }
 
 for step in "$@"; do
   case "$step" in
