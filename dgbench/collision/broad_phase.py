@@ -622,16 +622,25 @@ class BroadPhase:
         if verdict == sphere_kernel.COLLIDING:
             rec[:] = 0  # pairs recorded before the collision was certified
             return False
-        n_links, n_boxes = len(self.link_frame), self._n_obstacles + 1
-        boxes = rec[: n_links * n_boxes].reshape(n_links, n_boxes)
-        links, obstacles = np.nonzero(boxes[:, : self._n_obstacles])
-        pairs = tuple(zip(links.tolist(), obstacles.tolist()))  # sorted by link, then obstacle
-        ground = tuple(sorted(self._ground_of_link[l] for l in np.flatnonzero(boxes[:, -1]).tolist()))
-        left = {self._pair_of_links[(a, b)] for a, b in zip(*np.nonzero(rec[n_links * n_boxes : -8].reshape(n_links, n_links)))}
-        for f in np.flatnonzero(rec[-8:]).tolist():
-            left.update(self._base_plane_pairs.get(f, ()))
+        # A handful of entries are set: walk them in order (the layout of record_size), so
+        # the pairs come sorted by link, then obstacle.
+        n_links, nb = len(self.link_frame), self._n_obstacles + 1
+        boxes_end = n_links * nb
+        self_end = boxes_end + n_links * n_links
+        pairs, ground, left = [], [], set()
+        for i in np.flatnonzero(rec).tolist():
+            if i < boxes_end:
+                link, box = divmod(i, nb)
+                if box < nb - 1:
+                    pairs.append((link, box))
+                else:  # the ground, the last box
+                    ground.append(self._ground_of_link[link])
+            elif i < self_end:
+                left.add(self._pair_of_links[divmod(i - boxes_end, n_links)])
+            else:  # carrier frame f's plane over the base did not separate it
+                left.update(self._base_plane_pairs.get(i - self_end, ()))
         rec[:] = 0
-        return Residual(pairs, tuple(sorted(left)), ground)
+        return Residual(tuple(pairs), tuple(sorted(left)), tuple(sorted(ground)))
 
     def _kernel_args(self) -> tuple:
         """What :func:`.sphere_kernel.classify` reads after q: the robot's packed arrays, the obstacles."""
