@@ -364,6 +364,27 @@ def test_the_recording_checks_answer_as_residual_and_leave_the_record_clean(scen
         i = j + 1
 
 
+def test_deferred_obstacles_get_bodies_only_when_tested_and_answer_alike(scene):
+    """With ``defer``, an obstacle gets its PyBullet body only when a residual test names it:
+    over perceived obstacle sets that change every iteration (as the episode's), the checks
+    answer as ``Robot.in_collision`` with every body in place, and far fewer bodies are made."""
+    rng = np.random.default_rng(8)
+    base = inflated(load_setup("cluttered_household").trials[0].obstacles, PLANNING_MARGIN)
+    scene.set_obstacles(base)
+    near = _near_obstacles(scene, base, rng, 120)
+    created = 0
+    for k in range(6):  # each "iteration": sizes perturbed, so no body can be reused
+        perceived = [type(o)(o.shape, o.position, o.orientation, tuple(x * (1 + 0.01 * (k + 1)) for x in o.size),
+                             o.narrow_width * (1 + 0.01 * (k + 1))) for o in base]
+        before = scene.bodies_created
+        scene.set_obstacles(perceived, defer=True)
+        mine = [scene.is_valid(q) for q in near]
+        created += scene.bodies_created - before
+        want = [not scene.robot.in_collision(q, scene.obstacle_ids) for q in near]  # every body made now
+        assert mine == want
+    assert 0 < created < 6 * len(base) / 2, created  # tested obstacles only, and some were
+
+
 def test_checks_answer_as_pybullet_with_the_gripper_closed(scene):
     scene.set_obstacles(inflated(load_setup("blocks_7_9").trials[0].obstacles, PLANNING_MARGIN))
     rng = np.random.default_rng(7)

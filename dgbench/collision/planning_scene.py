@@ -66,6 +66,18 @@ def _key(obstacle: Obstacle) -> tuple:
     return (obstacle.shape, tuple(float(s) for s in obstacle.size), float(obstacle.narrow_width))
 
 
+class _Bodies:
+    """Obstacle j's body on indexing (what ``Robot.in_collision_subset`` reads of its ids)."""
+
+    __slots__ = ("_body",)
+
+    def __init__(self, body) -> None:
+        self._body = body
+
+    def __getitem__(self, j: int) -> int:
+        return self._body(j)
+
+
 class PlanningScene:
     """A robot and the perceived obstacles in a PyBullet DIRECT client owned by the scene.
 
@@ -90,9 +102,9 @@ class PlanningScene:
         self.bodies_created = 0  # since the last compaction
         self._gripper_angle = 0.0
         self._obstacles: list[Obstacle] = []
-        self._bodies: list[int] = []
-        self._body_obstacles: list[Obstacle] = []  # what the bodies stand for (see defer)
-        self._stale = False
+        self._bodies: list[int | None] = []  # obstacle j's body, None until a test needs it
+        self._spares: dict[tuple, list[tuple[int, Obstacle]]] = {}  # the last obstacles' bodies, by _key
+        self._moved = self._created = 0  # since the last set_obstacles
         self.robot = Robot(self.client)
         self.broad_phase = self._broad_phase()
 
@@ -105,65 +117,70 @@ class PlanningScene:
     @property
     def obstacle_ids(self) -> tuple[int, ...]:
         """Body ids of the obstacles, in the order of the last :meth:`set_obstacles`."""
-        return tuple(self._synced_bodies())
+        return tuple(self._body(j) for j in range(len(self._obstacles)))
 
     def set_obstacles(self, obstacles: Sequence[Obstacle], defer: bool = False) -> ObstacleUpdate | None:
         """Make the scene's obstacles exactly ``obstacles`` (in this order).
 
         Existing bodies with the same shape, size and width are moved to the new poses;
-        the others are created, and bodies left over are removed. ``defer``: do that only
-        when a check first needs PyBullet (returns None): the episode's perceived obstacles
-        change size every iteration, and most iterations' checks never reach PyBullet.
+        the others are created, and bodies left over are removed. ``defer``: give an obstacle
+        its body only when a PyBullet test first needs that obstacle (returns None): the
+        episode's perceived obstacles change size every iteration, most iterations' checks
+        never reach PyBullet, and those that do test one or two obstacles of many. Bodies not
+        reused stay as spares until the next call (a PyBullet test names its pair of bodies,
+        so a spare changes no answer).
         """
         obstacles = list(obstacles)
         for o in obstacles:
             if min(o.size) <= 0.0:
                 raise ValueError(f"obstacle size must be positive, got {o.size}")
-        self._obstacles = obstacles
-        self.broad_phase.set_obstacles(obstacles)
-        self._stale = True
-        return None if defer else self._sync()
-
-    def _synced_bodies(self) -> list[int]:
-        if self._stale:
-            self._sync()
-        return self._bodies
-
-    def _sync(self) -> ObstacleUpdate:
-        """Bring the PyBullet bodies to the obstacles of the last :meth:`set_obstacles`."""
-        obstacles = self._obstacles
-        pool: dict[tuple, list[tuple[int, Obstacle]]] = {}
-        for body, old in zip(self._bodies, self._body_obstacles):
-            pool.setdefault(_key(old), []).append((body, old))
-        for entries in pool.values():
+        removed = self._remove_spares()
+        for body, old in zip(self._bodies, self._obstacles):
+            if body is not None:
+                self._spares.setdefault(_key(old), []).append((body, old))
+        for entries in self._spares.values():
             entries.reverse()  # pop() from the end reuses bodies in their old order
-        bodies: list[int] = []
-        moved = created = 0
-        for o in obstacles:
-            entries = pool.get(_key(o))
+        self._obstacles, self._bodies = obstacles, [None] * len(obstacles)
+        self._moved = self._created = 0
+        self.broad_phase.set_obstacles(obstacles)
+        if defer:
+            if self.bodies_created >= COMPACT_AFTER:
+                self._rebuild()
+            return None
+        for j in range(len(obstacles)):
+            self._body(j)
+        removed += self._remove_spares()
+        compacted = self.bodies_created >= COMPACT_AFTER
+        if compacted:
+            self._rebuild()
+        return ObstacleUpdate(moved=self._moved, created=self._created, removed=removed, compacted=compacted)
+
+    def _body(self, j: int) -> int:
+        """Obstacle j's body: its own, a spare of its shape and size moved to its pose, or a new one."""
+        body = self._bodies[j]
+        if body is None:
+            o = self._obstacles[j]
+            entries = self._spares.get(_key(o))
             if entries:
                 body, old = entries.pop()
                 if old.position != o.position or old.orientation != o.orientation:
-                    p.resetBasePositionAndOrientation(
-                        body, list(o.position), list(o.orientation), physicsClientId=self.client
-                    )
-                moved += 1
+                    p.resetBasePositionAndOrientation(body, list(o.position), list(o.orientation), physicsClientId=self.client)
+                self._moved += 1
             else:
                 body = create_obstacle(self.client, o, visual=False)
-                created += 1
-            bodies.append(body)
+                self._created += 1
+                self.bodies_created += 1
+            self._bodies[j] = body
+        return body
+
+    def _remove_spares(self) -> int:
         removed = 0
-        for entries in pool.values():
+        for entries in self._spares.values():
             for body, _ in entries:
                 p.removeBody(body, physicsClientId=self.client)
                 removed += 1
-        self._bodies, self._body_obstacles, self._stale = bodies, list(obstacles), False
-        self.bodies_created += created
-        compacted = False
-        if self.bodies_created >= COMPACT_AFTER:
-            self._rebuild()
-            compacted = True
-        return ObstacleUpdate(moved=moved, created=created, removed=removed, compacted=compacted)
+        self._spares = {}
+        return removed
 
     def set_gripper_angle(self, angle: float) -> None:
         """Set the gripper's ``finger_joint`` (0 = open, the default) for the checks."""
@@ -178,7 +195,7 @@ class PlanningScene:
         if self._gripper_angle:
             self.robot.gripper.reset_angle(self._gripper_angle)
         self._bodies = [create_obstacle(self.client, o, visual=False) for o in self._obstacles]
-        self._body_obstacles, self._stale = list(self._obstacles), False
+        self._spares = {}
         self.bodies_created = 0
         self.broad_phase = self._broad_phase()
 
@@ -208,7 +225,7 @@ class PlanningScene:
         (obstacle pairs first: most contacts are with obstacles, and one decides)."""
         if verdict is True or verdict is False:
             return verdict
-        robot, bodies = self.robot, self._synced_bodies()
+        robot, bodies = self.robot, _Bodies(self._body)  # the bodies of the pairs tested, made on demand
         reset = True
         if verdict.obstacle_pairs:
             if robot.in_collision_subset(q, bodies, verdict.obstacle_pairs, reset=reset):
