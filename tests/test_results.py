@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -156,8 +157,9 @@ def test_pack_merges_the_parts_into_one_and_consolidates_to_the_same_rows(tmp_pa
     store = ResultStore(tmp_path, SETUP, AGENT, meta())
     assert store.pack() is None
     store.append([trial(5)], iters(5))
-    only = store.pack()
-    assert only is not None and only.exists()  # one part is left as it is
+    only = store.pack()  # one part is packed too, so that the campaign's commit carries it
+    assert "-packed-" in only.name and store._trial_parts() == [only]
+    assert store.pack() == only  # a packed part alone is left as it is
     for tid in (2, 9, 0):
         store.append([trial(tid)], iters(tid, n=tid + 1))
     before = stored(store)
@@ -185,6 +187,31 @@ def test_a_pack_killed_before_it_deleted_the_parts_loses_and_duplicates_nothing(
     assert len(store._trial_parts()) == 3
     trials, its = store.consolidate()
     assert trials.column("trial_id").to_pylist() == [1, 3] and its.num_rows == 6
+
+
+@pytest.mark.parametrize("deletions", range(4))
+def test_a_pack_killed_between_any_two_deletions_loses_no_iteration_row(tmp_path, monkeypatch, deletions):
+    """The pack is killed after `deletions` of its four unlinks (two parts, two files each)."""
+    store = ResultStore(tmp_path, SETUP, AGENT, meta())
+    for tid in (3, 1):
+        store.append([trial(tid)], iters(tid, n=tid + 2))
+    before = store.read()
+    done, unlink = [], Path.unlink
+
+    def dying_unlink(self, missing_ok=False):
+        if len(done) == deletions:
+            raise KeyboardInterrupt("killed")
+        done.append(self)
+        unlink(self, missing_ok=missing_ok)
+
+    monkeypatch.setattr(Path, "unlink", dying_unlink)
+    with pytest.raises(KeyboardInterrupt):
+        store.pack()
+    monkeypatch.setattr(Path, "unlink", unlink)
+    trials, its = store.read()
+    assert repr((trials.to_pylist(), its.to_pylist())) == repr((before[0].to_pylist(), before[1].to_pylist()))
+    trials, its = store.consolidate()
+    assert its.column("trial_id").to_pylist() == [1] * 3 + [3] * 5
 
 
 def test_a_pack_waits_for_readers_of_the_parts(tmp_path):

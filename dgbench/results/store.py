@@ -43,6 +43,7 @@ TRIALS_SUFFIX = ".parquet"
 ITERATIONS_SUFFIX = ".iterations.parquet"
 RUN_SUFFIX = ".run.json"
 PARTS_SUFFIX = ".parts"
+PACKED = "-packed-"  # in a packed part's name: `<oldest timestamp>-packed-<hex>` (`ResultStore.pack`)
 ITERATION_POLICIES = ("full", "sample", "none")  # which trials' iteration rows a run writes
 SAMPLE_TRIALS = 50  # "sample": the first 50 trials of the suite (a reference set for tests and trace)
 _NAME = re.compile(r"^[A-Za-z0-9_+\-][A-Za-z0-9_.+=%\-]*$")  # labels hold `=` (fixed_look_ahead=2_...) and %XX escapes (a path in a parameter)
@@ -528,21 +529,26 @@ class ResultStore:
 
     def _pack(self) -> Path | None:
         parts = self._trial_parts()
-        if len(parts) < 2:
-            return parts[0] if parts else None
+        if not parts:
+            return None
+        if len(parts) == 1 and PACKED in parts[0].name:
+            return parts[0]
         sources = []
         for part in parts:
             ip = self._iterations_of(part)
             sources.append((read_table(part), read_table(ip, ITERATION_SCHEMA) if ip.exists() else ITERATION_SCHEMA.empty_table()))
         trials, iters = _merge(sources)
         # Named by the oldest part's timestamp, so that it sorts before the parts still to come.
-        stem = f"{parts[0].name.split('-')[0]}-packed-{uuid.uuid4().hex[:8]}"
+        stem = f"{parts[0].name.split('-')[0]}{PACKED}{uuid.uuid4().hex[:8]}"
         packed = self.parts_dir / f"{stem}.trials{TRIALS_SUFFIX}"
         write_parquet(iters, self._iterations_of(packed))
         write_parquet(trials, packed)  # the commit, as in append
         for part in parts:  # the rows now live in the packed part: delete the old copies
-            self._iterations_of(part).unlink(missing_ok=True)
+            # The trials file first: it is what makes a part count, so a kill in between
+            # leaves an orphan iterations file (ignored, removed by consolidate), never a
+            # part whose trials would win the merge without their iterations.
             part.unlink(missing_ok=True)
+            self._iterations_of(part).unlink(missing_ok=True)
         _fsync_dir(self.parts_dir)
         return packed
 
