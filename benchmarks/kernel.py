@@ -1,10 +1,11 @@
 """The broad phase's compiled kernel on an episode's own configurations: time per call, verdicts.
 
 Records every configuration the planning scene hands the compiled kernel
-(``sphere_kernel.classify``, via ``BroadPhase.within_residual`` and ``run_residual``) during
+(``sphere_kernel.classify_recorded``, via ``BroadPhase.within_residual`` and ``run_residual``) during
 real episodes (the first ``--trials`` trials of ``--setup`` with ``--agent``, forked and seeded like
 the runner's), with the kernel arguments of its scene, then replays them through the
-kernel alone: CPU time per call (process time, best of ``--repeat``, since the machine is
+kernel alone, recording as the episode's calls do (a revision without the recording kernel
+replays through ``classify``): CPU time per call (process time, best of ``--repeat``, since the machine is
 shared) and NRT allocations per call. ``--baseline REF`` replays the same calls through the
 kernel of git revision REF (a temporary worktree, a subprocess) in alternation with this
 tree's, and reports the ratio and the calls whose verdicts differ (there must be none: the
@@ -135,7 +136,20 @@ def replay(path: Path, repeat: int, verdicts_out: Path) -> dict:
         raise SystemExit("this kernel packs its arguments unlike the recording's: the calls cannot be replayed")
     groups = [(a, qs) for a, qs, _ in recorded["groups"]]
     n = sum(len(qs) for _, qs in groups)
-    verdicts = np.array([sk.classify(q, *a) for a, qs in groups for q in qs], dtype=np.int8)  # also compiles
+    recording = getattr(sk, "classify_recorded", None)
+    # A record of ample length (the kernel indexes it by its own counts of links and obstacles),
+    # zeroed after a verdict that is not FREE, as BroadPhase._verdict does.
+    rec = None if recording is None else np.zeros(sk.record_size(64, max(len(a[-1]) for a, _ in groups)), dtype=np.int64)
+
+    def call(q, a):
+        if recording is None:
+            return sk.classify(q, *a)
+        v = recording(q, *a, rec)
+        if v != sk.FREE:
+            rec[:] = 0
+        return v
+
+    verdicts = np.array([call(q, a) for a, qs in groups for q in qs], dtype=np.int8)  # also compiles
     np.save(verdicts_out, verdicts)
     in_episode = np.concatenate([vs for _, _, vs in recorded["groups"]])
     _nrt_python.memsys_enable_stats()
@@ -145,7 +159,7 @@ def replay(path: Path, repeat: int, verdicts_out: Path) -> dict:
         t0 = time.process_time()
         for a, qs in groups:
             for q in qs:
-                sk.classify(q, *a)
+                call(q, a)
         best = min(best, time.process_time() - t0)
     allocations = (rtsys.get_allocation_stats().alloc - a0) / repeat
     return {"calls": n, "us_per_call": best / n * 1e6, "allocations_per_call": allocations / n,

@@ -5,9 +5,11 @@ called yet, every episode loads again from the disk cache at its first call. Thi
 same episodes forked from a worker warmed two ways, alternated trial by trial in one run
 (this machine is shared and noisy):
 
-- ``collision``: the planning scene's warm-up of before (the classify tests only),
-- ``full``: :func:`dgbench.pipeline.episode.warm_up` (also the recording test, the IK, the
-  planner's edge interpolation).
+- ``collision``: the planning scene's own warm-up (when the README's figure was measured, the
+  non-recording classify tests only; since the checks became one recording call, it loads
+  those, so on later trees the two ways differ by the IK and the edge interpolation alone),
+- ``full``: :func:`dgbench.pipeline.episode.warm_up` (also the IK, the planner's edge
+  interpolation).
 
 Each (trial, way) gets a fresh process (forked from this one, which has called nothing
 compiled) that warms up, untimed, and then forks the episode as the runner's worker does;

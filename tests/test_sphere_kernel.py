@@ -90,12 +90,13 @@ def test_certificates_agree_with_the_old_answers(frozen, case):
         assert np.flatnonzero((got == FREE) & ~answer).tolist() == []  # FREE => valid
         assert np.flatnonzero((got == COLLIDING) & answer).tolist() == []  # COLLIDING => invalid
         assert np.flatnonzero(np.array([scene.is_valid(q) for q in qs]) != answer).tolist() == []
-        # classify_run: the first row of a chunk not certified free, and its verdict
+        # run_residual: the first row of a chunk not certified free, and its verdict
         for start in range(0, len(qs), 37):
             stop = min(len(qs), start + 37)
             rows = [i for i in range(start, stop) if got[i] != FREE or (np.abs(qs[i]) > JOINT_UPPER).any()]
             want = (rows[0], got[rows[0]]) if rows else (stop, FREE)
-            assert tuple(bp.classify_run(qs, start, stop, JOINT_UPPER)) == want
+            j, verdict = bp.run_residual(qs, start, stop, JOINT_UPPER)
+            assert (j, FREE if verdict is True else COLLIDING if verdict is False else UNDECIDED) == want
 
 
 def _generate(scene: PlanningScene, rng, n: int) -> np.ndarray:

@@ -423,8 +423,10 @@ class BroadPhase:
     ``shapes``: per link of the robot's collision model (in its ``link_list`` order) the
     link's geometry; ``self_a``/``self_b``: positions of the self-collision pairs;
     ``obstacle_links``/``ground_links``: the positions tested against obstacles and the
-    ground (the same links). The ``classify*`` methods are the compiled kernel's verdicts;
-    :meth:`residual` adds, for an undecided configuration, the tests left to PyBullet.
+    ground (the same links). :meth:`classify` is the compiled kernel's verdict (FREE,
+    COLLIDING, UNDECIDED); :meth:`residual`, :meth:`within_residual` (the planning scene's
+    check) and :meth:`run_residual` (its edges) also give, for an undecided configuration,
+    the tests left to PyBullet.
     """
 
     def __init__(
@@ -609,8 +611,9 @@ class BroadPhase:
         return self._verdict(sphere_kernel.classify_within_recorded(q, limits, *self._args, self._rec))
 
     def run_residual(self, qs: np.ndarray, start: int, stop: int, limits: np.ndarray) -> tuple[int, bool | Residual]:
-        """:meth:`classify_run`, with the row it stops at answered as :meth:`within_residual`
-        answers it: (stop, True) when all rows are certified free."""
+        """The first of the rows qs[start:stop] that is not certified free (outside the joint
+        limits counts as colliding), answered as :meth:`within_residual` answers it, or
+        (stop, True) when all rows are certified free; one compiled call."""
         j, verdict = sphere_kernel.classify_run_recorded(qs, start, stop, limits, *self._args, self._rec)
         return j, self._verdict(verdict)
 
@@ -619,9 +622,13 @@ class BroadPhase:
         if verdict == sphere_kernel.FREE:
             return True
         rec = self._rec
-        if verdict == sphere_kernel.COLLIDING:
-            rec[:] = 0  # pairs recorded before the collision was certified
-            return False
+        try:  # the record is zeroed whatever happens, so that no later verdict reads this one's
+            return False if verdict == sphere_kernel.COLLIDING else self._decode(rec)
+        finally:
+            rec[:] = 0  # (a COLLIDING verdict leaves the pairs recorded before it was certified)
+
+    def _decode(self, rec: np.ndarray) -> Residual:
+        """The tests an UNDECIDED verdict's record left."""
         # A handful of entries are set: walk them in order (the layout of record_size), so
         # the pairs come sorted by link, then obstacle.
         n_links, nb = len(self.link_frame), self._n_obstacles + 1
@@ -639,7 +646,6 @@ class BroadPhase:
                 left.add(self._pair_of_links[divmod(i - boxes_end, n_links)])
             else:  # carrier frame f's plane over the base did not separate it
                 left.update(self._base_plane_pairs.get(i - self_end, ()))
-        rec[:] = 0
         return Residual(tuple(pairs), tuple(sorted(left)), tuple(sorted(ground)))
 
     def _kernel_args(self) -> tuple:
@@ -651,15 +657,6 @@ class BroadPhase:
         and PyBullet), compiled: certificates that agree with PyBullet's answer."""
         return sphere_kernel.classify(q, *self._args)
 
-    def classify_within(self, q: np.ndarray, limits: np.ndarray) -> int:
-        """:meth:`classify` for q (6,) inside the joint limits [-limits, limits], else
-        ``COLLIDING``; one compiled call."""
-        return sphere_kernel.classify_within(q, limits, *self._args)
-
-    def classify_run(self, qs: np.ndarray, start: int, stop: int, limits: np.ndarray) -> tuple[int, int]:
-        """The first of the rows qs[start:stop] that is not certified free (outside the joint
-        limits counts as colliding) and its verdict, or (stop, FREE); one compiled call."""
-        return sphere_kernel.classify_run(qs, start, stop, limits, *self._args)
 
 __all__ = [
     "FRAMES",

@@ -17,13 +17,13 @@ returns that memory.
 The ground is the plane z = 0 (``Robot.in_collision(check_ground=True)``); there is no
 ground body, conveyor or target object here unless passed as obstacles.
 
-A check first asks the broad phase's compiled certificates (:meth:`BroadPhase.classify`,
-:mod:`.sphere_kernel`: spheres, planes, support planes and vertices of the links against the
-obstacles' boxes, the ground and each other), which decide most configurations in a few
-microseconds; PyBullet makes only the tests of ``Robot.in_collision`` that they could not
-certify (their record, :meth:`BroadPhase.residual`; ``Robot.in_collision_subset``, obstacle
-pairs first), so the answer is the same boolean as ``in_collision``'s, and the count of
-checks is unchanged.
+A check first asks the broad phase's compiled certificates (:meth:`BroadPhase.within_residual`,
+:meth:`BroadPhase.run_residual` for an edge's rows; :mod:`.sphere_kernel`: spheres, planes,
+support planes and vertices of the links against the obstacles' boxes, the ground and each
+other), which decide most configurations in a few microseconds; PyBullet makes only the tests
+of ``Robot.in_collision`` that they could not certify (what the same call recorded;
+``Robot.in_collision_subset``, obstacle pairs first), so the answer is the same boolean as
+``in_collision``'s, and the count of checks is unchanged.
 A check certified by the broad phase leaves the arm in PyBullet where it was: nothing reads
 the scene's arm but the checks, which reset it.
 """
@@ -239,7 +239,7 @@ class PlanningScene:
         """Check the rows of ``qs`` (n, 6) in order, at most ``limit`` of them, stopping at the
         first invalid one; returns (checks made, all of them valid). Each row counts one check
         and gets :meth:`is_valid`'s answer; the compiled certificates take the rows in one
-        call until one needs the numpy broad phase and PyBullet."""
+        call until one needs PyBullet."""
         qs = np.ascontiguousarray(qs, dtype=float).reshape(-1, 6)
         stop = min(len(qs), int(limit))
         bp, i = self.broad_phase, 0
@@ -281,14 +281,13 @@ class PlanningScene:
 
 def warm_up() -> None:
     """Do once in a process what every planning scene would otherwise do first: fit the
-    links' spheres (memoised) and load the compiled broad-phase tests, the recording one
-    included (about 1 s together). A worker calls this (through
+    links' spheres (memoised) and load the compiled broad-phase tests that the checks call
+    (about 1 s together). A worker calls this (through
     :func:`dgbench.pipeline.episode.warm_up`) before it forks its episodes, which then inherit
     both; a test loaded in a forked episode would be loaded again in the next."""
     with PlanningScene() as scene:
         scene.is_valid(np.zeros(6))
         scene.first_invalid(np.zeros((2, 6)))
-        scene.broad_phase.residual(np.zeros(6))
 
 
 __all__ = ["COMPACT_AFTER", "ObstacleUpdate", "PlanningScene", "warm_up"]

@@ -16,8 +16,8 @@ contact where PyBullet's measured margins make one certain (a mesh link and a bo
 cylinder's core, broad_phase.OBSTACLE_CORE; the forearm and a wrist link,
 broad_phase.CERTAIN_SELF_CONTACT). On real episodes' checks that leaves 1.3 % of them to
 PyBullet instead of 8 %, for a few microseconds each instead of PyBullet's 150 to 200. For
-those, a second call records the pairs, self pairs and ground links that no certificate
-decided (:func:`record_size`), and PyBullet tests only them.
+those, the same call records the pairs, self pairs and ground links that no certificate
+decided (``rec``, laid out by :func:`record_size`), and PyBullet tests only them.
 """
 
 from __future__ import annotations
@@ -655,16 +655,10 @@ def classify_recorded(q, floats, ints, obs_h, obs_half, kinds, rec):
 
 
 @njit(cache=True, nogil=True)
-def classify_within(q, limits, floats, ints, obs_h, obs_half, kinds):
-    """:func:`classify` for q (6,) inside the joint limits [-limits, limits], else COLLIDING
-    (invalid): the planning scene's whole usual case in one compiled call."""
-    return classify_within_recorded(q, limits, floats, ints, obs_h, obs_half, kinds, None)
-
-
-@njit(cache=True, nogil=True)
 def classify_within_recorded(q, limits, floats, ints, obs_h, obs_half, kinds, rec):
-    """:func:`classify_within`, recording in ``rec`` (as :func:`classify_recorded`) what an
-    UNDECIDED verdict leaves: the caller gets PyBullet's tests without a second call."""
+    """:func:`classify_recorded` for q (6,) inside the joint limits [-limits, limits], else
+    COLLIDING (invalid): the planning scene's whole usual case in one compiled call, which
+    also records what an UNDECIDED verdict leaves to PyBullet."""
     for j in range(6):
         if q[j] < -limits[j] or q[j] > limits[j]:
             return COLLIDING
@@ -672,21 +666,14 @@ def classify_within_recorded(q, limits, floats, ints, obs_h, obs_half, kinds, re
 
 
 @njit(cache=True, nogil=True)
-def classify_run(qs, start, stop, limits, floats, ints, obs_h, obs_half, kinds):
-    """:func:`classify` for the rows qs[start:stop] in order, up to the first one not FREE.
+def classify_run_recorded(qs, start, stop, limits, floats, ints, obs_h, obs_half, kinds, rec):
+    """:func:`classify_recorded` for the rows qs[start:stop] in order, up to the first one not FREE.
 
     Returns (index, verdict): the first row not certified free and its verdict (a row
     outside the joint limits [-limits, limits] is COLLIDING, i.e. invalid), or (stop, FREE).
-    One call for a whole edge: the per-call overhead is paid once.
-    """
-    return classify_run_recorded(qs, start, stop, limits, floats, ints, obs_h, obs_half, kinds, None)
-
-
-@njit(cache=True, nogil=True)
-def classify_run_recorded(qs, start, stop, limits, floats, ints, obs_h, obs_half, kinds, rec):
-    """:func:`classify_run`, recording in ``rec`` what the row it stops at left, if UNDECIDED
-    (a FREE row records nothing: only a pair no certificate decided is recorded, and then
-    the verdict is not FREE)."""
+    One call for a whole edge: the per-call overhead is paid once. ``rec`` records what the
+    row it stops at left, if UNDECIDED (a FREE row records nothing: only a pair no
+    certificate decided is recorded, and then the verdict is not FREE)."""
     for i in range(start, stop):
         q = qs[i]
         for j in range(6):
