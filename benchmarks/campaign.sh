@@ -41,16 +41,19 @@ export PYTHONPATH="$HERE/.campaign:$HERE"
 # Every command's wall time, appended to a committed table (a resumed command gets one line per
 # stretch; their sum is its wall time): start and end (UTC), seconds, exit status, commit, command.
 TIMES="$MAIN/results/campaign_times.tsv"
+COMMIT=$(git -C "$HERE" rev-parse --short HEAD)  # the worktree's fixed commit, the code every step runs
 times_line() {  # status, start, start seconds, command...
   local rc=$1 t0=$2 s0=$3; shift 3
-  [ -e "$TIMES" ] || printf 'start\tend\tseconds\tstatus\tcommit\tcommand\n' > "$TIMES"
+  [ -s "$TIMES" ] || printf 'start\tend\tseconds\tstatus\tcommit\tcommand\n' >> "$TIMES"
   printf '%s\t%s\t%s\t%s\t%s\tdgbench %s\n' "$t0" "$(date -u +%FT%TZ)" "$(( $(date +%s) - s0 ))" "$rc" \
-    "$(git -C "$HERE" rev-parse --short HEAD)" "$*" >> "$TIMES"
+    "$COMMIT" "$*" >> "$TIMES"
 }
 dg() {
   local t0 s0 rc=0
   t0=$(date -u +%FT%TZ); s0=$(date +%s)
-  # A stopped campaign (kill, Ctrl-C) still records the stretch it ran, status 143 or 130.
+  # A stopped campaign still records the stretch it ran: status 143 (TERM) or 130 (Ctrl-C).
+  # bash runs the trap only once its foreground child has exited, so stop a campaign by its
+  # process group (kill -- -PGID, what Ctrl-C and the end of a session do); a kill -9 records nothing.
   trap 'times_line 143 "$t0" "$s0" "$@"; exit 143' TERM
   trap 'times_line 130 "$t0" "$s0" "$@"; exit 130' INT
   python -m dgbench.cli "$@" || rc=$?
@@ -149,32 +152,41 @@ commit() {
   # A run in progress is carried to the next session too: its parts, packed into one (the
   # store's pack is safe beside the writers), are committed though *.parts/ is ignored; once
   # the run consolidates, the next commit records their removal.
-  python - <<'PY' || true
+  python - <<'PY' || echo "commit: packing the runs in progress failed (see above); committing the rest" >&2
 import glob
+import sys
 from pathlib import Path
 from dgbench.results.store import PARTS_SUFFIX, ResultStore
 for d in sorted(glob.glob(f"results/*/*{PARTS_SUFFIX}")):
     d = Path(d)
-    ResultStore("results", d.parent.name, d.name[: -len(PARTS_SUFFIX)]).pack()
+    try:  # one store that cannot be packed does not keep the others from being carried
+        ResultStore("results", d.parent.name, d.name[: -len(PARTS_SUFFIX)]).pack()
+    except Exception as e:  # noqa: BLE001
+        print(f"commit: could not pack {d}: {type(e).__name__}: {e}", file=sys.stderr)
 PY
   # Training rewrites its checkpoint (1.4 MB) after every rollout: the watch commits it once an
   # hour (TRAIN_EVERY seconds), so that a 2.6 h training adds a few copies to the history, not
   # one every 10 minutes; `commit` run by hand (FORCE_TRAINING=1, the default outside watch)
   # always includes it.
-  local stamp="$HERE/.campaign/training_committed" now
+  local stamp="$HERE/.campaign/training_committed" now last=0 training=1
   now=$(date +%s)
-  if [ "${FORCE_TRAINING:-1}" = 1 ] || [ ! -e "$stamp" ] || [ $(( now - $(cat "$stamp") )) -ge "${TRAIN_EVERY:-3600}" ]; then
-    echo "$now" > "$stamp"
-  else
+  [ -e "$stamp" ] && last=$(cat "$stamp")
+  [[ "$last" =~ ^[0-9]+$ ]] || last=0  # an empty or torn stamp: commit training now
+  if [ "${FORCE_TRAINING:-1}" != 1 ] && [ $(( now - last )) -lt "${TRAIN_EVERY:-3600}" ]; then
+    training=0
     paths+=(":(exclude)results/training")
   fi
   git add -- "${paths[@]}" 2>/dev/null || true
   git add -f -- results/*/*.parts/*-packed-* 2>/dev/null || true
   for _ in 1 2 3; do
-    if git diff --cached --quiet -- "${paths[@]}"; then return 0; fi
-    git commit -q -m "Baselines at 0.3.0: outputs so far ($(date -u +%H:%M) UTC; benchmarks/campaign.sh)" -- "${paths[@]}" && return 0
+    if git diff --cached --quiet -- "${paths[@]}" || \
+       git commit -q -m "Baselines at 0.3.0: outputs so far ($(date -u +%H:%M) UTC; benchmarks/campaign.sh)" -- "${paths[@]}"; then
+      if [ "$training" = 1 ]; then echo "$now" > "$stamp.tmp" && mv "$stamp.tmp" "$stamp"; fi  # once committed
+      return 0
+    fi
     sleep 5  # another commit held the index
   done
+  return 1
 }
 watch() { while true; do sleep 600; (FORCE_TRAINING=0 commit) || true; done; }
 
