@@ -21,7 +21,8 @@
 #   fig5        around the tuned pair on blocks_3_6 and cluttered_household, 300 trials a point
 #   score       LEADERBOARD.md and its figure
 #   status      trials stored per run (table and mc table) and training's episodes; changes nothing
-# The trained meta-controllers (the issue "Trained meta-controllers at 0.3.0"), with a compressed std
+# The trained meta-controllers (the issue "Trained meta-controllers at 0.3.0"), started at the grid
+# search's tuned pair (dgbench train mc's default --init-mean tuned), with a compressed std
 # schedule (STD_EVERY episodes per 0.05 step, default 500: 15,000 episodes, 2.6 h on 2 cores each):
 #   train_tl, train_t, train_l   dgbench train mc, resumable (t and l need refine's tuned pair)
 #   export      each variant's checkpoint, slim, to dgbench/data/mc/<variant>.zip (what the agents load)

@@ -18,6 +18,7 @@ from dgbench.learning.mc_train import (  # noqa: E402
     read_log,
     read_meta,
     resolve_fixed,
+    resolve_mean_init,
     train,
 )
 from dgbench.learning.ppo import GAMMA, LstmExtractor, StdSchedule, build_ppo, std_at  # noqa: E402
@@ -65,6 +66,33 @@ def test_policy_shapes_and_separate_lstm_actor_critic(n):
     with torch.no_grad():
         ex.actor.lstm.weight_ih_l0.add_(1.0)
     assert torch.equal(p.predict_values(obs), v0)
+
+
+def test_the_policy_starts_at_the_mean_it_is_given_and_refuses_one_outside_the_box():
+    obs = torch.randn(5, FLAT_DIM)
+    centre = build_ppo(DummyVecEnv([lambda: _Stub(2)]), seed=0, n_steps=8, batch_size=8).policy
+    assert centre.action_net.bias.tolist() == [2.0, 2.0]  # the stub's box is [0, 4] x [0, 4]
+    tuned = build_ppo(DummyVecEnv([lambda: _Stub(2)]), seed=0, mean_init=[2.0, 1.0], n_steps=8, batch_size=8).policy
+    assert tuned.action_net.bias.tolist() == [2.0, 1.0]
+    mean = tuned.get_distribution(obs).distribution.mean
+    assert torch.allclose(mean, torch.tensor([2.0, 1.0]), atol=0.1)  # the output layer starts near zero
+    with pytest.raises(ValueError, match="outside the action box"):
+        build_ppo(DummyVecEnv([lambda: _Stub(2)]), seed=0, mean_init=[5.0, 1.0], n_steps=8, batch_size=8)
+
+
+def test_the_tuned_start_takes_the_variants_controlled_values_of_the_grid_pair(monkeypatch, tmp_path):
+    import dgbench.agent.tuned as tuned
+    from dgbench.agent.tuned import read
+
+    pair = read(tuned.default_path("grid_search"), "grid_search")
+    assert resolve_mean_init("tl", "tuned") == [pair.look_ahead, pair.time_budget]
+    assert resolve_mean_init("t", "tuned") == [pair.time_budget] and resolve_mean_init("l", "tuned") == [pair.look_ahead]
+    assert resolve_mean_init("tl", "centre") is None
+    monkeypatch.setattr(tuned, "default_path", lambda method: tmp_path / "grid_search.json")
+    with pytest.raises(TrainingError, match="grid_search.json.*dgbench tune grid.*--init-mean centre"):
+        resolve_mean_init("tl", "tuned")
+    with pytest.raises(TrainingError, match="unknown --init-mean"):
+        resolve_mean_init("tl", "corner")
 
 
 def test_std_schedule():
@@ -169,6 +197,10 @@ def test_resume_refuses_another_variant(tiny_run):
     assert read_meta(out / "checkpoint.zip")["std_every"] == 5000  # the paper's, recorded
     with pytest.raises(TrainingError, match="--std-every 5000, not 50"):
         train(TrainConfig("tl", episodes=1, out=out, max_steps=1, std_every=50))
+    meta = read_meta(out / "checkpoint.zip")
+    assert meta["init_mean"] == "tuned" and len(meta["mean_init"]) == 2  # the default start, recorded
+    with pytest.raises(TrainingError, match="--init-mean tuned, not centre"):
+        train(TrainConfig("tl", episodes=1, out=out, max_steps=1, init_mean="centre"))
 
 
 def test_agent_from_the_tiny_run(tiny_run):
@@ -211,7 +243,8 @@ def test_the_record_says_how_it_was_trained_and_the_leaderboard_names_it(tiny_ru
 
     out, _, second = tiny_run
     meta = read_meta(out / "checkpoint.zip")
-    assert meta["command"] == "dgbench train mc --variant tl --episodes 1000000 --seed 0 --std-every 5000 --workers 1"
+    assert meta["command"] == ("dgbench train mc --variant tl --episodes 1000000 --seed 0 --std-every 5000 "
+                               "--init-mean tuned --workers 1")
     assert meta["dgbench_version"] == __version__ and len(meta["commit"]) in (0, 40)
     assert meta["running_success"] == pytest.approx(second.success_rate)
     slim = export_actor(out / "checkpoint.zip", tmp_path / "tl.zip")
@@ -219,6 +252,7 @@ def test_the_record_says_how_it_was_trained_and_the_leaderboard_names_it(tiny_ru
     assert "- `mc_t`: not shipped yet (dgbench/data/mc/t.zip)" in lines
     (tl,) = [line for line in lines if line.startswith("- `mc_tl`")]
     assert f"{meta['episodes']:,} episodes" in tl and "every 5,000 episodes (the paper's)" in tl and meta["command"] in tl
+    assert "started at the grid search's tuned pair (" in tl
     (tmp_path / "bad.zip").write_text("not a zip")
     assert "not a dgbench meta-controller checkpoint" in leaderboard_lines({"l": tmp_path / "bad.zip"})[-1]
     meta["std_every"] = 500
@@ -253,7 +287,8 @@ def test_resume_keeps_the_checkpoints_fixed_value(monkeypatch, tmp_path):
 
     monkeypatch.setattr(tuned, "default_path", lambda method: tmp_path / "grid_search.json")  # no tuned file
     out = tmp_path / "mc_l" / "seed_0"
-    train(TrainConfig("l", episodes=10**6, out=out, fixed={"time_budget": 1.0}, n_steps=8, batch_size=8, max_steps=8))
+    train(TrainConfig("l", episodes=10**6, out=out, fixed={"time_budget": 1.0}, n_steps=8, batch_size=8, max_steps=8,
+                      init_mean="centre"))
     r = train(TrainConfig("l", episodes=10**6, out=out, n_steps=8, batch_size=8, max_steps=16))  # no option needed now
     assert r.resumed_from == 8 and read_meta(out / "checkpoint.zip")["fixed"] == {"time_budget": 1.0}
     with pytest.raises(TrainingError, match="trained with fixed"):

@@ -2,7 +2,8 @@
 
 A checkpoint of `dgbench train mc` (and the slim copy `dgbench train export-mc` ships as the
 package's ``data/mc/<variant>.zip``) is a zip holding the actor's weights and ``dgbench_mc.json``:
-the variant, its controls and fixed value, the schedule (``std_every``), episodes, steps, seed,
+the variant, its controls and fixed value, the schedule (``std_every``), where the policy
+started (``init_mean``, ``mean_init``), episodes, steps, seed,
 the running success rate, the command and commit that trained it and the dgbench version. The
 ``mc_*`` agents load the weights (`agents/mc.py`); the leaderboard names what is shipped from
 here, with the schedule beside the paper's.
@@ -44,6 +45,14 @@ def schedule_text(record: dict) -> str:
     return text + f" (compressed {PAPER_STD_EVERY / every:g}x against the paper's {PAPER_STD_EVERY:,} and {PAPER_EPISODES:,} episodes)"
 
 
+def start_text(record: dict) -> str:
+    """Where the record's policy started (its action means), the choice the paper leaves open."""
+    if record.get("init_mean") == "tuned":
+        values = ", ".join(f"{v:g} s" for v in record.get("mean_init") or [])
+        return f"started at the grid search's tuned pair ({values})"
+    return "started at the centre of the action box"
+
+
 def leaderboard_lines(paths: dict[str, Path] | None = None) -> list[str]:
     """Markdown lines naming each shipped meta-controller, its training and schedule, for LEADERBOARD.md."""
     paths = paths or {v: shipped_path(v) for v in VARIANTS}
@@ -59,7 +68,7 @@ def leaderboard_lines(paths: dict[str, Path] | None = None) -> list[str]:
             out.append(f"- `mc_{variant}`: {str(e).replace(str(path), name)}")
             continue
         success = r.get("running_success")
-        parts = [f"{int(r.get('episodes', 0)):,} episodes", schedule_text(r), f"seed {r.get('seed', '?')}"]
+        parts = [f"{int(r.get('episodes', 0)):,} episodes", schedule_text(r), start_text(r), f"seed {r.get('seed', '?')}"]
         if success is not None:
             parts.append(f"running success {float(success):.3f} over its last 1,000 training episodes")
         if r.get("command"):
@@ -72,4 +81,4 @@ def leaderboard_lines(paths: dict[str, Path] | None = None) -> list[str]:
     return out
 
 
-__all__ = ["PAPER_EPISODES", "PAPER_STD_EVERY", "RECORD_NAME", "leaderboard_lines", "read_record", "schedule_text", "shipped_path"]
+__all__ = ["PAPER_EPISODES", "PAPER_STD_EVERY", "RECORD_NAME", "leaderboard_lines", "read_record", "schedule_text", "shipped_path", "start_text"]

@@ -81,11 +81,14 @@ def train_predictor(seed, epochs, trajectories, out, checkpoints, resume) -> Non
 @click.option("--max-steps", type=click.IntRange(min=1), default=None, help="Also stop at this many environment steps in all.")
 @click.option("--std-every", type=click.IntRange(min=1), default=None,
               help="Episodes per 0.05 step of the action std (default: the paper's 5,000; a resumed run keeps its own).")
+@click.option("--init-mean", type=click.Choice(["tuned", "centre"]), default=None,
+              help="Where the policy's action means start: the grid search's tuned pair (the default for a new run) "
+                   "or the centre of the action box (a resumed run keeps its own).")
 @click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True,
               help="Where the environment workers run: processes here, or Ray actors (pip install 'dgbench[ray]').")
 @click.option("--address", default=None, help="The Ray cluster to join (default: a new local Ray instance).")
 def train_mc(variant, episodes, workers, seed, out, fixed_look_ahead, fixed_time_budget, n_steps, max_steps, std_every,
-             executor, address) -> None:
+             init_mean, executor, address) -> None:
     """Trains the PPO meta-controller (paper: LSTM actor and critic, scheduled std, gamma 0.95)."""
     from ..learning.mc_train import TrainConfig, TrainingError
     from ..learning.mc_train import train as run_training
@@ -94,7 +97,7 @@ def train_mc(variant, episodes, workers, seed, out, fixed_look_ahead, fixed_time
     try:
         config = TrainConfig(variant, episodes, workers, seed, out, fixed, n_steps=n_steps,
                              batch_size=min(64, n_steps * workers) if n_steps else None, max_steps=max_steps,
-                             std_every=std_every, executor=executor, address=address)
+                             std_every=std_every, init_mean=init_mean, executor=executor, address=address)
         console.print(f"[bold]mc_{variant}[/] seed {seed}: {episodes:,} episodes, {workers} worker(s) -> {config.folder}")
         result = run_training(config, lambda r: console.print(
             f"episode {r['episode']:6d}: {r['outcome']:<18} {r['steps']:4d} steps, std {r['std']:.2f}") if r["episode"] % 10 == 0 else None)

@@ -7,6 +7,13 @@ and the environment always receives (T_L, T_T). The fixed value comes from an ex
 or from the grid search's tuned file; without either the run refuses to start. A resumed run
 keeps the checkpoint's fixed value (and its PPO settings; ``n_steps`` then has no effect).
 
+Where the policy starts (``init_mean``, recorded in the checkpoint): ``tuned`` (the default)
+puts the action means at the grid search's tuned pair (its controlled values), so that the
+first policy is grid search's and training learns when to depart from it; ``centre`` at the
+middle of the action box. The paper does not say; a warm start matters when the schedule is
+compressed, as the paper's 150,000 episodes are out of reach on a few cores. Checkpoints made
+before the option existed started at the centre.
+
 A run folder (default ``results/training/mc_<variant>/seed_<S>/``) holds ``checkpoint.zip``
 (SB3's file, plus ``dgbench_mc.json`` inside it: variant, fixed values, episodes, steps, and the
 wall seconds spent collecting rollouts and in PPO's updates),
@@ -48,6 +55,7 @@ from ..agent import ACTION_HIGH, ACTION_LOW
 from ..agent.mc_record import RECORD_NAME
 
 VARIANTS = ("t", "l", "tl")
+INIT_MEANS = ("tuned", "centre")  # where the policy's action means start (TrainConfig.init_mean)
 CONTROLS = {"tl": (0, 1), "t": (1,), "l": (0,)}  # which of (T_L, T_T) each variant's policy outputs
 META_NAME = RECORD_NAME
 RUNNING = 1000  # the paper's running success window, episodes
@@ -87,6 +95,27 @@ def resolve_fixed(variant: str, look_ahead: float | None = None, time_budget: fl
     if not ACTION_LOW[index] <= float(given) <= ACTION_HIGH[index]:
         raise TrainingError(f"fixed {need}={given} is outside [{ACTION_LOW[index]:g}, {ACTION_HIGH[index]:g}] s")
     return {need: float(given)}
+
+
+def resolve_mean_init(variant: str, how: str) -> list[float] | None:
+    """The policy's starting action means for `how` ("tuned": the grid search's tuned pair, the
+    variant's controlled values; "centre": None, the box's centre)."""
+    if how not in INIT_MEANS:
+        raise TrainingError(f"unknown --init-mean {how!r}; expected one of {', '.join(INIT_MEANS)}")
+    if how == "centre":
+        return None
+    from ..agent.tuned import COMMANDS, TunedFileError, default_path, read
+
+    path = default_path("grid_search")
+    fix = f"make {path} with `{COMMANDS['grid_search']}`, or pass --init-mean centre"
+    if not path.exists():
+        raise TrainingError(f"mc_{variant} starts its policy at the grid search's tuned pair: {fix}")
+    try:
+        tuned = read(path, "grid_search")
+    except TunedFileError as e:
+        raise TrainingError(f"mc_{variant}: {e} ({fix})") from None
+    pair = (tuned.look_ahead, tuned.time_budget)
+    return [float(pair[i]) for i in CONTROLS[variant]]
 
 
 class VariantAction(gym.ActionWrapper):
@@ -141,6 +170,7 @@ class TrainConfig:
     batch_size: int | None = None
     max_steps: int | None = None  # stop once the model has taken this many steps in all (tests, smoke runs)
     std_every: int | None = None  # episodes per 0.05 step of the std (None: the paper's 5,000, or the checkpoint's)
+    init_mean: str | None = None  # "tuned" or "centre" (INIT_MEANS; None: the checkpoint's, else "tuned")
     executor: str = "local"  # "ray": the environments are Ray actors (learning.ray_vec_env), on `address` or a local instance
     address: str | None = None
 
@@ -158,7 +188,7 @@ class TrainResult:
     success_rate: float  # over the last RUNNING episodes
 
 
-def command_of(config: TrainConfig, fixed: dict, every: int) -> str:
+def command_of(config: TrainConfig, fixed: dict, every: int, init_mean: str = "centre") -> str:
     """The `dgbench train mc` command that trains (or resumes) this run, its fixed value spelled
     out; the folder and executor are left out (the weights do not depend on them; the workers,
     whose seeds they do depend on, are not)."""
@@ -166,7 +196,7 @@ def command_of(config: TrainConfig, fixed: dict, every: int) -> str:
     for name in ("look_ahead", "time_budget"):
         if name in fixed:
             cmd += f" --fixed-{name.replace('_', '-')} {fixed[name]:g}"
-    return cmd + f" --workers {config.workers}"
+    return cmd + f" --init-mean {init_mean} --workers {config.workers}"
 
 
 def _commit() -> str:
@@ -288,6 +318,11 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
         if config.std_every is not None and config.std_every != every:
             raise TrainingError(f"{ckpt} was trained with --std-every {every}, not {config.std_every}; "
                                 "leave the option out to resume, or use another --out")
+        init_mean = meta.get("init_mean", "centre")  # checkpoints from before the option started at the centre
+        if config.init_mean is not None and config.init_mean != init_mean:
+            raise TrainingError(f"{ckpt} was started with --init-mean {init_mean}, not {config.init_mean}; "
+                                "leave the option out to resume, or use another --out")
+        mean_init = meta.get("mean_init")
         rows = read_log(log_path)[: meta["episodes"]] if log_path.exists() else []
         if len(rows) != meta["episodes"]:
             raise TrainingError(f"{log_path} has {len(rows)} episodes but {ckpt} has {meta['episodes']}; the folder is damaged")
@@ -297,6 +332,8 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
         every = STD_EVERY if config.std_every is None else int(config.std_every)
         if every < 1:
             raise TrainingError(f"--std-every {every}: expected at least 1 episode")
+        init_mean = config.init_mean or "tuned"
+        mean_init = resolve_mean_init(config.variant, init_mean)
         rows = []
     folder.mkdir(parents=True, exist_ok=True)
     done0 = len(rows)
@@ -316,7 +353,7 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
             model = PPO.load(ckpt, env=vec, device="cpu", custom_objects={"policy_class": McPolicy})
             model.set_random_seed(env_seed)
         else:
-            model = build_ppo(vec, env_seed, **overrides)
+            model = build_ppo(vec, env_seed, mean_init=mean_init, **overrides)
         steps0 = int(model.num_timesteps)
         schedule = StdSchedule(done0, every)
         t_start = time.time() - (rows[-1]["wall_time"] if rows else 0.0)  # wall time counts across resumes
@@ -332,9 +369,10 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
             recent = [r["success"] for r in rows[-RUNNING:]]
             m = {"format": "dgbench.mc/1", "variant": config.variant, "fixed": fixed, "episodes": len(rows),
                  "steps": int(model.num_timesteps), "seed": config.seed, "setup": config.setup, "std_every": every,
-                 "controls": [["look_ahead", "time_budget"][i] for i in CONTROLS[config.variant]], **spent,
+                 "controls": [["look_ahead", "time_budget"][i] for i in CONTROLS[config.variant]],
+                 "init_mean": init_mean, "mean_init": mean_init, **spent,
                  "running_success": float(np.mean(recent)) if recent else None,
-                 "command": command_of(config, fixed, every), "commit": commit, "dgbench_version": __version__}
+                 "command": command_of(config, fixed, every, init_mean), "commit": commit, "dgbench_version": __version__}
             _write_log(rows, log_path)  # the log first: a checkpoint never counts episodes the log lacks
             _atomic_save(model, ckpt, m)
             if snapshot_due(saved[0], len(rows)):

@@ -19,9 +19,13 @@ per rollout, minibatches of 64, 10 epochs, clip range 0.2, GAE lambda 0.95, no e
 (the std is fixed, so the entropy term would be a constant), value coefficient 0.5, gradient
 norm 0.5 (SB3's and CleanRL's defaults). No observation normalisation: the features are
 metres, radians, seconds and unit quaternions, all of order 1, and running statistics would
-have to ship with every checkpoint and agent. The action means start at the centre of the
-action box (4 s, 2 s), not at 0, so that early exploration covers the box rather than its
-corner. Actions outside the box are clipped by SB3 before they reach the environment.
+have to ship with every checkpoint and agent. Where the action means start (``mean_init``) is
+not stated either: by default at the centre of the action box (4 s, 2 s), not at 0, so that
+early exploration covers the box rather than its corner; `dgbench train mc` starts them at the
+grid search's tuned pair unless told otherwise (``--init-mean``, see `mc_train`). The output
+layer's weights start near zero (SB3's gain 0.01), so the first policy acts at its bias, the
+same pair in every state. Actions outside the box are clipped by SB3 before they reach the
+environment.
 """
 
 from __future__ import annotations
@@ -82,13 +86,16 @@ def actor_state(policy: "McPolicy") -> dict:
 class McPolicy(ActorCriticPolicy):
     """`ActorCriticPolicy` with the `LstmExtractor`, a frozen (scheduled) std, means starting mid-box."""
 
-    def __init__(self, *args, **kwargs):
+    def __init__(self, *args, mean_init=None, **kwargs):
         kwargs.setdefault("log_std_init", math.log(STD_START))
         super().__init__(*args, **kwargs)
         self.log_std.requires_grad_(False)
+        low, high = self.action_space.low, self.action_space.high
+        start = (low + high) / 2 if mean_init is None else np.asarray(mean_init, np.float32).reshape(low.shape)
+        if not ((low <= start) & (start <= high)).all():
+            raise ValueError(f"McPolicy: mean_init {start.tolist()} is outside the action box [{low.tolist()}, {high.tolist()}]")
         with torch.no_grad():
-            centre = (self.action_space.low + self.action_space.high) / 2
-            self.action_net.bias.copy_(torch.as_tensor(centre, dtype=torch.float32))
+            self.action_net.bias.copy_(torch.as_tensor(start, dtype=torch.float32))
 
     def _build_mlp_extractor(self) -> None:
         self.mlp_extractor = LstmExtractor()
@@ -126,9 +133,12 @@ class StdSchedule(BaseCallback):
         return True
 
 
-def build_ppo(env, seed: int, **overrides):
-    """A fresh PPO on `env` (a VecEnv) with `McPolicy`, the paper's gamma and `PPO_DEFAULTS`."""
+def build_ppo(env, seed: int, mean_init=None, **overrides):
+    """A fresh PPO on `env` (a VecEnv) with `McPolicy`, the paper's gamma and `PPO_DEFAULTS`;
+    ``mean_init``: where the action means start (one value per action; None: the box's centre)."""
     from stable_baselines3 import PPO
 
     kwargs = {**PPO_DEFAULTS, **overrides}
+    if mean_init is not None:
+        kwargs["policy_kwargs"] = {"mean_init": [float(x) for x in mean_init]}
     return PPO(McPolicy, env, gamma=GAMMA, seed=seed, device="cpu", verbose=0, **kwargs)
