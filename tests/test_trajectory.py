@@ -88,3 +88,20 @@ def test_invalid_parameters_are_named():
     fields = {f for f, _ in bad.validate()}
     assert fields == {"r", "direction", "speed"}
     assert TrajectoryParams("spiral", 0, 0.5, 1, 1, 0.03).validate()[0][0] == "kind"
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("direction", [1, -1])
+def test_one_time_gives_numpys_interpolation_to_the_bit(kind, direction):
+    """position(t) and heading(t) for one float t take a path without numpy (the world asks
+    at every physics step); they must answer what np.interp does, bit for bit: at random
+    times, at every vertex, at physics steps, before the start and after the end."""
+    traj = make(kind, direction, seed=3)
+    rng = np.random.default_rng(1)
+    times = np.concatenate([rng.uniform(-1.0, traj.duration + 1.0, 400), traj._s / traj.params.speed,
+                            np.arange(0.0, traj.duration + 0.1, 1 / 240)[::5], [0.0, traj.duration, -0.0]])
+    for t in times.tolist():
+        fast, slow = traj.position(t), traj.position(np.array(t))
+        assert fast.shape == (3,) and fast.tobytes() == np.asarray(slow, dtype=float).tobytes(), t
+        assert np.float64(traj.heading(t)).tobytes() == np.float64(traj.heading(np.array(t))).tobytes(), t
+    assert traj.position(np.array([0.5, 1.0])).shape == (2, 3)  # arrays keep numpy's path

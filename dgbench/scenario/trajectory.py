@@ -26,6 +26,7 @@ is exactly constant. The conveyor platform keeps a constant heading on the first
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -161,6 +162,33 @@ def _segment(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a + (b - a) * np.linspace(0.0, 1.0, n + 1)[1:, None]
 
 
+def _segment_of(xp: list[float], x: float) -> int:
+    """np.interp's segment for x: the j with xp[j] <= x < xp[j + 1], -1 below xp[0], and
+    len(xp) - 1 at or beyond the last point (where np.interp answers the last value)."""
+    return bisect_right(xp, x) - 1
+
+
+def _interp1(x: float, j: int, xp: list[float], fp: list[float]) -> float:
+    """``np.interp(x, xp, fp)`` for one x in segment j (`_segment_of`), term for term as numpy's
+    C loop computes it (slope, then slope * (x - xp[j]) + fp[j]; its NaN fallbacks included),
+    so the value is the same to the bit (`tests/test_trajectory.py` checks it)."""
+    if x != x:
+        return x
+    if j < 0:
+        return fp[0]
+    if j >= len(xp) - 1:
+        return fp[-1]
+    if xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    out = slope * (x - xp[j]) + fp[j]
+    if out != out:
+        out = slope * (x - xp[j + 1]) + fp[j + 1]
+        if out != out and fp[j] == fp[j + 1]:
+            out = fp[j]
+    return out
+
+
 class Trajectory:
     """A conveyor path with constant speed: position, velocity and heading at any time.
 
@@ -187,6 +215,10 @@ class Trajectory:
         self.duration = self.path_length / params.speed
         tangent = np.gradient(self._xy, axis=0, edge_order=2)  # central differences: the tangent at each vertex
         self._heading = np.unwrap(np.arctan2(tangent[:, 1], tangent[:, 0]))
+        # The same tables as Python floats, for one time at a time (`_interp1`): the world asks
+        # for the pose at every physics step, where numpy's per-call overhead was most of the cost.
+        self._s_list, self._x_list, self._y_list = self._s.tolist(), self._x.tolist(), self._y.tolist()
+        self._heading_list = self._heading.tolist()
         # Translating platforms keep the baseline's heading; the carousel turns with the path.
         self._fixed_heading = None if params.kind == "circular" else float(
             th + np.pi / 2 * params.direction
@@ -200,15 +232,29 @@ class Trajectory:
     def _arc(self, t):
         return np.clip(np.asarray(t, dtype=float), 0.0, self.duration) * self.params.speed
 
+    def _arc1(self, t: float) -> float:
+        """:meth:`_arc` of one time, in Python floats (the same clip and product)."""
+        return min(max(float(t), 0.0), self.duration) * self.params.speed
+
     def position(self, t) -> np.ndarray:
         """(3,) or (n, 3) positions at time(s) t."""
+        if isinstance(t, (float, int)):  # one time (a Python or numpy float): np.interp's arithmetic, without numpy
+            s = self._arc1(t)
+            j = _segment_of(self._s_list, s)
+            return np.array([_interp1(s, j, self._s_list, self._x_list), _interp1(s, j, self._s_list, self._y_list),
+                             self.height])
         s = self._arc(t)
         x = np.interp(s, self._s, self._x)
         y = np.interp(s, self._s, self._y)
         return np.stack([x, y, np.full_like(x, self.height)], axis=-1)
 
     def heading(self, t) -> np.ndarray:
-        """Yaw (rad) of the conveyor platform at time(s) t."""
+        """Yaw (rad) of the conveyor platform at time(s) t (a float for one time given as a float)."""
+        if isinstance(t, (float, int)):
+            if self._fixed_heading is not None:
+                return self._fixed_heading
+            s = self._arc1(t)
+            return _interp1(s, _segment_of(self._s_list, s), self._s_list, self._heading_list)
         if self._fixed_heading is not None:
             return np.full(np.shape(t), self._fixed_heading)
         return np.interp(self._arc(t), self._s, self._heading)
