@@ -24,6 +24,7 @@ from dgbench.results.store import (
     RunMeta,
     TrialRow,
     read_iterations,
+    read_table,
     read_trials,
     trials_table,
 )
@@ -236,6 +237,15 @@ def test_a_pack_waits_for_readers_of_the_parts(tmp_path):
         assert store._trial_parts() == listed and all(p.exists() for p in listed)
     assert packer.wait(timeout=60) == 0
     assert len(store._trial_parts()) == 1 and store.done_ids() == {0, 1, 2}
+
+
+def test_an_iteration_table_given_as_a_run_names_the_trial_table(tmp_path):
+    store = ResultStore(tmp_path, SETUP, AGENT, meta())
+    store.append([trial(0)], iters(0))
+    store.consolidate()
+    with pytest.raises(ResultsError, match=r"is a run's iteration table; name the run by its trial table, .*/mc_tl\.parquet$"):
+        read_table(store.iterations_path)
+    assert read_table(store.trials_path).num_rows == 1
 
 
 def test_duplicates_keep_the_first_copy(tmp_path):

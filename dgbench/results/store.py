@@ -261,6 +261,9 @@ def conform(table: pa.Table, schema: pa.Schema, source: object) -> pa.Table:
 
 def read_table(path: str | os.PathLike, schema: pa.Schema = TRIAL_SCHEMA) -> pa.Table:
     """One parquet file, validated against `schema` (metadata dropped)."""
+    if schema is TRIAL_SCHEMA and str(path).endswith(ITERATIONS_SUFFIX):  # a shell glob's usual slip
+        trials = str(path)[: -len(ITERATIONS_SUFFIX)] + TRIALS_SUFFIX
+        raise ResultsError(f"{path}: is a run's iteration table; name the run by its trial table, {trials}")
     try:
         table = pq.read_table(path)
     except (OSError, pa.ArrowException) as e:
