@@ -50,3 +50,12 @@ def test_cli_draws_and_refuses_mixed_setups(tmp_path):
     assert mixed.exit_code == 2 and "different setups" in mixed.output
     missing = runner.invoke(main, ["trace", str(a), "--trial", "9"])
     assert missing.exit_code == 2 and "no trial 9" in missing.output
+
+
+def test_a_path_in_an_agents_label_is_shortened_to_its_file_name_in_the_legend():
+    from dgbench.results.trace import short_agent
+
+    assert short_agent("mc_tl_checkpoint=results%2Ftraining%2Fmc_tl%2Fseed_0%2Fsnapshots%2Fepisode_0005000.zip") == \
+        "mc_tl_checkpoint=episode_0005000.zip"
+    assert short_agent("mc_t_checkpoint=%2Ftmp%2Fa_b.zip_seed=3") == "mc_t_checkpoint=a_b.zip_seed=3"
+    assert short_agent("fixed_look_ahead=2_time_budget=1") == "fixed_look_ahead=2_time_budget=1"

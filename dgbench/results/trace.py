@@ -9,6 +9,7 @@ planner's outcome and the distances that explain them. Reads only parquet.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,7 +28,15 @@ class Trace:
 
     @property
     def label(self) -> str:
-        return f"{self.trial['agent']} ({self.run.parent.name})"
+        return f"{short_agent(self.trial['agent'])} ({self.run.parent.name})"
+
+
+def short_agent(agent: str) -> str:
+    """An agent label for a legend: a file path in a parameter (escaped %2F in the label, e.g.
+    mc_tl_checkpoint=results%2Ftraining%2F...%2Fepisode_0005000.zip) shortened to its file name."""
+    from urllib.parse import unquote
+
+    return re.sub(r"=([^_=]*%2F[^=]*?)(?=_[A-Za-z]+=|$)", lambda m: "=" + Path(unquote(m.group(1))).name, agent)
 
 
 class IterationsNotStored(ResultsError):
