@@ -45,6 +45,18 @@ class _Stub(gym.Env):
         return np.zeros(FLAT_DIM, np.float32), 0.0, self.t >= 3, False, {"outcome": "collision"}
 
 
+class _Busy(_Stub):
+    """A stub whose reset spends 0.3 s of CPU (in whatever process runs it)."""
+
+    def reset(self, *, seed=None, options=None):
+        import time
+
+        t0 = time.process_time()
+        while time.process_time() - t0 < 0.3:
+            pass
+        return super().reset(seed=seed, options=options)
+
+
 @pytest.mark.parametrize("n", [1, 2])
 def test_policy_shapes_and_separate_lstm_actor_critic(n):
     model = build_ppo(DummyVecEnv([lambda: _Stub(n)]), seed=0, n_steps=8, batch_size=8)
@@ -174,6 +186,8 @@ def test_tiny_run_writes_checkpoint_and_log_and_resumes(tiny_run):
     assert [r["episode"] for r in rows] == list(range(len(rows)))
     assert all(r["std"] == 1.0 and r["steps"] >= 1 for r in rows)
     assert not list(out.glob("*.tmp"))
+    # core-seconds, counted from the first episode and carried across the resume
+    assert meta["cpu_seconds_from_episode"] == 0 and meta["cpu_seconds"] > 0
 
 
 def test_curve_over_seed_folders(tmp_path):
@@ -252,7 +266,7 @@ def test_the_record_says_how_it_was_trained_and_the_leaderboard_names_it(tiny_ru
     assert "- `mc_t`: not shipped yet (dgbench/data/mc/t.zip)" in lines
     (tl,) = [line for line in lines if line.startswith("- `mc_tl`")]
     assert f"{meta['episodes']:,} episodes" in tl and "every 5,000 episodes (the paper's)" in tl and meta["command"] in tl
-    assert "started at the grid search's tuned pair (" in tl
+    assert "started at the grid search's tuned pair (" in tl and " core-hours; " in tl
     (tmp_path / "bad.zip").write_text("not a zip")
     assert "not a dgbench meta-controller checkpoint" in leaderboard_lines({"l": tmp_path / "bad.zip"})[-1]
     meta["std_every"] = 500
@@ -280,6 +294,39 @@ def test_cli_train_mc_needs_a_fixed_value(monkeypatch, tmp_path):
     assert r.exit_code == 2
     assert "--fixed-look-ahead" in r.output and "dgbench tune grid" in r.output
     assert not (tmp_path / "run").exists()
+
+
+def test_core_seconds_count_the_workers_and_a_record_without_them_counts_from_its_resume(tmp_path):
+    import json
+    import time
+    import zipfile
+
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    from dgbench.learning.mc_train import cpu_seconds
+
+    vec = SubprocVecEnv([_Busy] * 2, start_method="fork")
+    try:
+        before, mine = cpu_seconds(vec), time.process_time()
+        vec.reset()  # each worker spins 0.3 s of CPU: read from /proc, they count
+        assert cpu_seconds(vec) - before >= 0.5 > time.process_time() - mine
+    finally:
+        vec.close()
+    out = tmp_path / "mc_tl" / "seed_0"
+    train(TrainConfig("tl", episodes=10**6, out=out, n_steps=8, batch_size=8, max_steps=8))
+    ckpt = out / "checkpoint.zip"
+    meta = read_meta(ckpt)
+    for key in ("cpu_seconds", "cpu_seconds_from_episode"):  # as a record made before the fields existed
+        meta.pop(key)
+    with zipfile.ZipFile(ckpt) as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    members["dgbench_mc.json"] = json.dumps(meta).encode()
+    with zipfile.ZipFile(ckpt, "w") as z:
+        for n, data in members.items():
+            z.writestr(n, data)
+    train(TrainConfig("tl", episodes=10**6, out=out, n_steps=8, batch_size=8, max_steps=16))
+    resumed = read_meta(ckpt)
+    assert resumed["cpu_seconds_from_episode"] == meta["episodes"] and resumed["cpu_seconds"] > 0
 
 
 def test_resume_keeps_the_checkpoints_fixed_value(monkeypatch, tmp_path):

@@ -71,6 +71,9 @@ def leaderboard_lines(paths: dict[str, Path] | None = None) -> list[str]:
         parts = [f"{int(r.get('episodes', 0)):,} episodes", schedule_text(r), start_text(r), f"seed {r.get('seed', '?')}"]
         if success is not None:
             parts.append(f"running success {float(success):.3f} over its last 1,000 training episodes")
+        if r.get("cpu_seconds") is not None:
+            since = int(r.get("cpu_seconds_from_episode", 0))
+            parts.append(f"{float(r['cpu_seconds']) / 3600:.1f} core-hours" + (f" (from episode {since:,})" if since else ""))
         if r.get("command"):
             parts.append(f"`{r['command']}`")
         if r.get("commit"):

@@ -15,8 +15,10 @@ compressed, as the paper's 150,000 episodes are out of reach on a few cores. Che
 before the option existed started at the centre.
 
 A run folder (default ``results/training/mc_<variant>/seed_<S>/``) holds ``checkpoint.zip``
-(SB3's file, plus ``dgbench_mc.json`` inside it: variant, fixed values, episodes, steps, and the
-wall seconds spent collecting rollouts and in PPO's updates),
+(SB3's file, plus ``dgbench_mc.json`` inside it: variant, fixed values, episodes, steps, the
+wall seconds spent collecting rollouts and in PPO's updates, and the CPU seconds of the learner
+and its workers, `cpu_seconds`: the core-seconds the training cost on a shared machine, since
+episode `cpu_seconds_from_episode`, 0 but for runs begun before the field existed),
 ``episodes.parquet`` (one row per finished episode: index, outcome, success, steps, wall time,
 std, running success rate over the past 1,000 episodes) and ``training_curve.png`` one level
 up (over all seed folders). Both files are written to a temporary name and renamed, at the
@@ -238,6 +240,25 @@ def _atomic_save(model, path: Path, meta: dict) -> None:
     os.replace(tmp, path)
 
 
+def cpu_seconds(vec) -> float | None:
+    """CPU seconds (user + system) this process and its environment workers have used so far,
+    the workers' finished episode processes included: what training costs in core-seconds,
+    whatever else the machine runs. Read from /proc (Linux); None where it cannot be (another
+    system, or Ray actors on other machines)."""
+    import resource
+
+    try:
+        tick = os.sysconf("SC_CLK_TCK")
+        total = time.process_time() + sum(getattr(resource.getrusage(resource.RUSAGE_CHILDREN), f) for f in ("ru_utime", "ru_stime"))
+        for proc in getattr(vec, "processes", []):  # SubprocVecEnv's workers (children of a forkserver)
+            with open(f"/proc/{proc.pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            total += sum(int(x) for x in fields[11:15]) / tick  # utime, stime, cutime, cstime
+    except (OSError, ValueError, IndexError):
+        return None
+    return total
+
+
 SNAPSHOT_EVERY = 1000  # episodes between the slim snapshots a run keeps (for choosing a checkpoint later)
 
 
@@ -360,6 +381,14 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
         # Wall seconds collecting rollouts (environment steps and the policy's forward passes) and the
         # rest (PPO's updates, saving), summed across resumes: where training's time goes.
         spent = {k: float((meta or {}).get(k, 0.0)) for k in ("rollout_seconds", "update_seconds")}
+        # Core-seconds: the record's so far, plus this process's and its workers' since they started,
+        # counted from episode `cpu_from` (0, or the resume of a record from before the field).
+        # On Ray the workers are elsewhere: unknown (None).
+        if meta is not None and meta.get("cpu_seconds") is not None:
+            cpu_before, cpu_from = float(meta["cpu_seconds"]), int(meta.get("cpu_seconds_from_episode", 0))
+        else:
+            cpu_before, cpu_from = 0.0, done0
+        ray = config.executor == "ray"
         clock = {"mark": time.perf_counter()}
         counts = np.zeros(config.workers, np.int64)
         saved = [len(rows)]  # episodes at the last save
@@ -367,10 +396,12 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
 
         def save():
             recent = [r["success"] for r in rows[-RUNNING:]]
+            used = None if ray else cpu_seconds(vec)
             m = {"format": "dgbench.mc/1", "variant": config.variant, "fixed": fixed, "episodes": len(rows),
                  "steps": int(model.num_timesteps), "seed": config.seed, "setup": config.setup, "std_every": every,
                  "controls": [["look_ahead", "time_budget"][i] for i in CONTROLS[config.variant]],
                  "init_mean": init_mean, "mean_init": mean_init, **spent,
+                 "cpu_seconds": None if used is None else cpu_before + used, "cpu_seconds_from_episode": cpu_from,
                  "running_success": float(np.mean(recent)) if recent else None,
                  "command": command_of(config, fixed, every, init_mean), "commit": commit, "dgbench_version": __version__}
             _write_log(rows, log_path)  # the log first: a checkpoint never counts episodes the log lacks
