@@ -317,12 +317,12 @@ def main() -> None:
     ap.add_argument("--baseline", default=None, help="git revision to measure first, in the same run")
     ap.add_argument("--workers", default=None, help="comma-separated worker counts for the scaling runs, e.g. 1,2")
     ap.add_argument("--scaling-trials", type=int, default=None, help="trials per scaling run (default: --trials)")
-    ap.add_argument("--json", default=None, help="write the figures here (default results/bench/<setup>.json)")
+    ap.add_argument("--json", default=None, help="write the figures here (default build/bench/<setup>.json, not committed)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar or table (used for the baseline)")
     args = ap.parse_args()
     params = parse_param_args(args.param)
     console = Console()
-    out_path = Path(args.json or f"results/bench/{args.setup}.json")
+    out_path = Path(args.json or f"build/bench/{args.setup}.json")  # results/bench/ holds the committed measurements
 
     figs: list[tuple[str, dict]] = []
     if args.baseline:
