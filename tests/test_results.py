@@ -223,8 +223,12 @@ def test_a_pack_waits_for_readers_of_the_parts(tmp_path):
     for tid in range(3):
         store.append([trial(tid)], iters(tid))
     ready = tmp_path / "ready"
-    code = (f"import pathlib; from dgbench.results.store import ResultStore; pathlib.Path({str(ready)!r}).touch(); "
-            f"ResultStore({str(tmp_path)!r}, {SETUP!r}, {AGENT!r}).pack()")
+    # The packer says when it asks for the lock (from inside the lock call, just before flock),
+    # so that the wait below is spent by a packer that would delete at once without the lock.
+    code = (f"import fcntl, pathlib; from dgbench.results import store; flock = fcntl.flock\n"
+            f"def told(f, how):\n    pathlib.Path({str(ready)!r}).touch(); flock(f, how)\n"
+            f"store.fcntl.flock = told\n"
+            f"store.ResultStore({str(tmp_path)!r}, {SETUP!r}, {AGENT!r}).pack()")
     with store._parts_lock(exclusive=False):
         listed = store._trial_parts()
         # A process of its own, as the campaign's (a fork would inherit this lock's file).
@@ -232,8 +236,9 @@ def test_a_pack_waits_for_readers_of_the_parts(tmp_path):
         deadline = time.monotonic() + 60
         while not ready.exists() and time.monotonic() < deadline:
             time.sleep(0.05)
-        time.sleep(0.5)  # it is at the pack now
-        assert packer.poll() is None  # and waits for the lock
+        assert ready.exists()
+        time.sleep(1.0)  # time enough to delete three parts, were it not waiting
+        assert packer.poll() is None  # it waits for the lock
         assert store._trial_parts() == listed and all(p.exists() for p in listed)
     assert packer.wait(timeout=60) == 0
     assert len(store._trial_parts()) == 1 and store.done_ids() == {0, 1, 2}
