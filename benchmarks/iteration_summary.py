@@ -30,6 +30,7 @@ def _pct(values: list[float], q: float) -> float:
 
 def summarise(run: Path) -> dict:
     from dgbench.results.store import iterations_path_for, read_table
+    from dgbench.results.trace import short_agent
 
     trials = read_table(run).to_pydict()
     its_path = iterations_path_for(run)
@@ -43,7 +44,7 @@ def summarise(run: Path) -> dict:
     la, tb, charged = its["look_ahead"], its["time_budget"], its["charged"]
     n = len(la)
     return {
-        "run": f"{run.parent.name}/{run.stem}",
+        "run": f"{run.parent.name}/{short_agent(run.stem)}",
         "trials": len(rows),
         "success": sum(trials["success"][i] for i in rows) / len(rows),
         "outcomes": dict(collections.Counter(trials["outcome"][i] for i in rows).most_common()),
