@@ -150,18 +150,19 @@ commit() {
   for p in results docs dgbench/data/tuned dgbench/data/mc LEADERBOARD.md leaderboard.png; do
     [ -e "$p" ] && paths+=("$p")  # one missing path would make git add (and so the commit) do nothing
   done
-  # A run in progress is carried to the next session too: its parts, packed into one (the
-  # store's pack is safe beside the writers), are committed though *.parts/ is ignored; once
-  # the run consolidates, the next commit records their removal.
+  # A run in progress (a leaderboard run, a sweep's point, a tuning cell) is carried to the next
+  # session too: its parts, packed into one (the store's pack is safe beside the writers), are
+  # committed though *.parts/ is ignored; once the run consolidates, the next commit records
+  # their removal.
   python - <<'PY' || echo "commit: packing the runs in progress failed (see above); committing the rest" >&2
 import glob
 import sys
 from pathlib import Path
 from dgbench.results.store import PARTS_SUFFIX, ResultStore
-for d in sorted(glob.glob(f"results/*/*{PARTS_SUFFIX}")):
+for d in sorted(glob.glob(f"results/**/*{PARTS_SUFFIX}", recursive=True)):  # leaderboard, sweep and tuning runs
     d = Path(d)
     try:  # one store that cannot be packed does not keep the others from being carried
-        ResultStore("results", d.parent.name, d.name[: -len(PARTS_SUFFIX)]).pack()
+        ResultStore(d.parent.parent, d.parent.name, d.name[: -len(PARTS_SUFFIX)]).pack()
     except Exception as e:  # noqa: BLE001
         print(f"commit: could not pack {d}: {type(e).__name__}: {e}", file=sys.stderr)
 PY
@@ -178,7 +179,7 @@ PY
     paths+=(":(exclude)results/training")
   fi
   git add -- "${paths[@]}" 2>/dev/null || true
-  git add -f -- results/*/*.parts/*-packed-* 2>/dev/null || true
+  git add -f -- ':(glob)results/**/*.parts/*-packed-*' 2>/dev/null || true
   for _ in 1 2 3; do
     if git diff --cached --quiet -- "${paths[@]}" || \
        git commit -q -m "Baselines at 0.3.0: outputs so far ($(date -u +%H:%M) UTC; benchmarks/campaign.sh)" -- "${paths[@]}"; then
