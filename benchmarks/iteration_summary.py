@@ -61,7 +61,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("runs", nargs="+", type=Path, help="trial tables (<setup>/<agent>.parquet)")
     args = ap.parse_args()
-    out = [summarise(r) for r in args.runs]
+    from dgbench.results.store import ResultsError
+
+    try:
+        out = [summarise(r) for r in args.runs]
+    except ResultsError as e:
+        raise SystemExit(f"iteration_summary: {e}") from None
     print("| run | trials | success | iterations / trial | T_L mean (p10 / p50 / p90) s | T_T mean (p10 / p50 / p90) s "
           f"| charged s / iteration | plans found | T_L > {FAR:g} s | outcomes |")
     print("|---|---:|---:|---:|---|---|---:|---:|---:|---|")
