@@ -19,6 +19,7 @@ import multiprocessing as mp
 import os
 import pickle
 import signal
+import sys
 import time
 import traceback
 from collections.abc import Callable, Iterator
@@ -515,6 +516,7 @@ def _run_locked(spec: RunSpec, n_trials: int, store: ResultStore, meta: RunMeta,
     progress = RunProgress(done=resumed, resumed=resumed, total=n_trials)
     batch: list[TrialOutput] = []
     last = time.monotonic()
+    started, t0 = time.time(), time.monotonic()
 
     def flush():
         nonlocal batch, last
@@ -536,9 +538,25 @@ def _run_locked(spec: RunSpec, n_trials: int, store: ResultStore, meta: RunMeta,
                 flush()
     finally:
         flush()  # whatever finished is kept, even on Ctrl-C
+        _record_stretch(store, started, time.monotonic() - t0, progress.done - resumed, executor)
     if store.has_parts() or not store.trials_path.exists():  # nothing new: the stored files stay as they are
         store.consolidate()
     return store
+
+
+def _record_stretch(store: ResultStore, started: float, seconds: float, trials: int, executor: Executor) -> None:
+    """The stretch in the run's ledger (a pass that ran nothing is not one); a ledger that cannot
+    be written is a warning, never a lost run."""
+    if trials <= 0:
+        return
+    iso = lambda t: time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t))  # noqa: E731
+    record = {"start": iso(started), "end": iso(started + seconds), "seconds": round(seconds, 3), "trials": trials,
+              "executor": type(executor).__name__, "workers": getattr(executor, "workers", None),
+              "dgbench_version": __version__}
+    try:
+        store.append_stretch(record)
+    except OSError as e:
+        print(f"warning: could not record this stretch's wall time in {store.stretches_path}: {e}", file=sys.stderr)
 
 
 def _spec_text(spec: RunSpec) -> str:

@@ -50,6 +50,18 @@ def test_same_command_twice_and_two_workers_give_identical_rows(reference, tmp_p
     assert len(iterations) == sum(t["iterations"] for t in trials)
 
 
+def test_each_stretch_of_a_run_is_in_its_ledger_and_a_pass_with_nothing_to_do_is_not(tmp_path):
+    from dgbench.results.store import ResultStore
+
+    run(spec(), 1, str(tmp_path), LocalPool(1))
+    run(spec(), 1, str(tmp_path), LocalPool(1))  # nothing left to run
+    run(spec(), 2, str(tmp_path), LocalPool(1))  # one more trial: a second stretch
+    stretches = ResultStore(tmp_path, SETUP, LABEL).read_stretches()
+    assert [s["trials"] for s in stretches] == [1, 1]
+    assert all(s["seconds"] > 0 and s["workers"] == 1 and s["executor"] == "LocalPool" for s in stretches)
+    assert stretches[0]["end"] <= stretches[1]["start"]
+
+
 def test_resume_after_kill_loses_and_duplicates_nothing(reference, tmp_path):
     cmd = [sys.executable, "-m", "dgbench.cli", "run", "--agent", "fixed", "--param", "look_ahead=2", "--param", "time_budget=0.2",
            "--setup", SETUP, "--trials", str(N), "--workers", "1", "--out", str(tmp_path)]

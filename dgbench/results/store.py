@@ -43,6 +43,7 @@ TRIALS_SUFFIX = ".parquet"
 ITERATIONS_SUFFIX = ".iterations.parquet"
 RUN_SUFFIX = ".run.json"
 PARTS_SUFFIX = ".parts"
+STRETCHES_SUFFIX = ".stretches.jsonl"  # a run's cost ledger: one line per stretch of it (ResultStore.append_stretch)
 PACKED = "-packed-"  # in a packed part's name: `<oldest timestamp>-packed-<hex>` (`ResultStore.pack`)
 ITERATION_POLICIES = ("full", "sample", "none")  # which trials' iteration rows a run writes
 SAMPLE_TRIALS = 50  # "sample": the first 50 trials of the suite (a reference set for tests and trace)
@@ -390,7 +391,7 @@ class ResultStore:
 
     def __init__(self, directory: str | os.PathLike, setup: str, agent: str, meta: RunMeta | None = None):
         for what, name in (("setup", setup), ("agent", agent)):
-            if not _NAME.match(name) or name.endswith((".iterations", ".run", PARTS_SUFFIX)):
+            if not _NAME.match(name) or name.endswith((".iterations", ".run", ".stretches", PARTS_SUFFIX)):
                 raise ValueError(f"{what} name {name!r} is not usable as a file name (letters, digits, _ . + - = %)")
         if meta is not None and (meta.setup, meta.agent) != (setup, agent):
             raise ValueError(f"run metadata is for {meta.setup}/{meta.agent}, not {setup}/{agent}")
@@ -400,6 +401,23 @@ class ResultStore:
         self.iterations_path = self.folder / f"{agent}{ITERATIONS_SUFFIX}"
         self.run_path = self.folder / f"{agent}{RUN_SUFFIX}"
         self.parts_dir = self.folder / f"{agent}{PARTS_SUFFIX}"
+        self.stretches_path = self.folder / f"{agent}{STRETCHES_SUFFIX}"
+
+    # -- what the run cost
+
+    def append_stretch(self, record: dict) -> None:
+        """One line of the run's ledger, ``<agent>.stretches.jsonl``: a stretch of the (resumed)
+        run, the trials it ran and its wall time, so that what a run costs (and what regenerating
+        it would) stays beside its rows. Not part of the rows: score and diff never read it."""
+        self.folder.mkdir(parents=True, exist_ok=True)
+        with open(self.stretches_path, "a") as f:
+            f.write(json.dumps(record, sort_keys=True) + "\n")
+
+    def read_stretches(self) -> list[dict]:
+        """The ledger's stretches, oldest first (none for a run made before it existed)."""
+        if not self.stretches_path.exists():
+            return []
+        return [json.loads(line) for line in self.stretches_path.read_text().splitlines() if line.strip()]
 
     # -- metadata
 
