@@ -139,6 +139,11 @@ for a in ("grid_search", "random", "bo", "online_reachability", "online_ik", "mc
 for v in ("tl", "t", "l"):
     log = f"results/training/mc_{v}/seed_0/episodes.parquet"
     print(f"training mc_{v}: {pq.read_metadata(log).num_rows if os.path.exists(log) else 0} episodes")
+for sweep in ("obstacles", "fig5"):  # each point a run: trials stored per point
+    runs = sorted(glob.glob(f"results/sweeps/{sweep}/*/*.run.json"))
+    points = [f"{os.path.basename(os.path.dirname(r))}/{os.path.basename(r)[: -len('.run.json')]} {n(r[: -len('.run.json')] + '.parquet')}"
+              for r in runs]
+    print(f"sweep {sweep}: {len(points)} point(s) begun" + ("; " + ", ".join(points) if points else ""))
 PY
   )
 }
