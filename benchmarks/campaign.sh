@@ -155,10 +155,10 @@ commit() {
   for p in results docs dgbench/data/tuned dgbench/data/mc LEADERBOARD.md leaderboard.png; do
     [ -e "$p" ] && paths+=("$p")  # one missing path would make git add (and so the commit) do nothing
   done
-  # A run in progress (a leaderboard run, a sweep's point, a tuning cell) is carried to the next
-  # session too: its parts, packed into one (the store's pack is safe beside the writers), are
-  # committed though *.parts/ is ignored; once the run consolidates, the next commit records
-  # their removal.
+  # A run in progress (a leaderboard run, a sweep's point, a tuning cell) keeps its one-trial
+  # parts packed into one (the store's pack is safe beside the writers). Parts stay out of git
+  # (*.parts/ is ignored): only consolidated results are committed, so a run cut by the end of
+  # a session starts its unconsolidated trials over on a fresh clone.
   python - <<'PY' || echo "commit: packing the runs in progress failed (see above); committing the rest" >&2
 import glob
 import sys
@@ -184,7 +184,6 @@ PY
     paths+=(":(exclude)results/training")
   fi
   git add -- "${paths[@]}" 2>/dev/null || true
-  git add -f -- ':(glob)results/**/*.parts/*-packed-*' 2>/dev/null || true
   for _ in 1 2 3; do
     if git diff --cached --quiet -- "${paths[@]}" || \
        git commit -q -m "Baselines at 0.3.0: outputs so far ($(date -u +%H:%M) UTC; benchmarks/campaign.sh)" -- "${paths[@]}"; then
