@@ -166,18 +166,22 @@ def create_conveyor(client: int, position, yaw: float = 0.0) -> int:
     return body
 
 
-def frame_pose(client: int, body: int) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+def local_frame(client: int, body: int) -> tuple[tuple, tuple]:
+    """The body's base link frame in its inertial frame (PyBullet's base): fixed for a body,
+    so a caller that reads a pose often may ask once and pass it to the two functions below."""
+    return tuple(p.getDynamicsInfo(body, -1, physicsClientId=client)[3:5])
+
+
+def frame_pose(client: int, body: int, local: tuple | None = None) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
     """World pose of a body's base *link* frame (for an object: its spec frame)."""
     pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=client)
-    local_pos, local_orn = p.getDynamicsInfo(body, -1, physicsClientId=client)[3:5]
-    inv_pos, inv_orn = p.invertTransform(local_pos, local_orn)
+    inv_pos, inv_orn = p.invertTransform(*(local or local_frame(client, body)))
     return p.multiplyTransforms(pos, orn, inv_pos, inv_orn)
 
 
-def reset_frame_pose(client: int, body: int, position, orientation) -> None:
+def reset_frame_pose(client: int, body: int, position, orientation, local: tuple | None = None) -> None:
     """Teleport a body so that its base link frame has the given world pose."""
-    local_pos, local_orn = p.getDynamicsInfo(body, -1, physicsClientId=client)[3:5]
-    pos, orn = p.multiplyTransforms(position, orientation, local_pos, local_orn)
+    pos, orn = p.multiplyTransforms(position, orientation, *(local or local_frame(client, body)))
     p.resetBasePositionAndOrientation(body, pos, orn, physicsClientId=client)
 
 

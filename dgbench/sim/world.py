@@ -20,7 +20,7 @@ from ..scenario.format import Trial
 from ..scenario.objects import object_by_name
 from ..scenario.setups import CONVEYOR_TOP
 from ..scenario.trajectory import Trajectory
-from .bodies import create_conveyor, create_object, create_obstacle
+from .bodies import create_conveyor, create_object, create_obstacle, frame_pose, local_frame, reset_frame_pose
 from .robot import Robot
 
 PHYSICS_DT = 1.0 / 240.0
@@ -91,10 +91,8 @@ class World:
         p.changeConstraint(self._belt, pos.tolist(), quat, maxForce=CONVEYOR_FORCE, physicsClientId=c)
         self.object_spec = object_by_name(trial.object)
         self.target = create_object(c, self.object_spec, (float(pos[0]), float(pos[1]), CONVEYOR_TOP), yaw_quat(heading + trial.object_yaw))
-        # The target's base link in its own frame and back (`frame_pose`'s transforms), asked
-        # once: they never change, and the pose is read several times a physics step.
-        self._target_local = tuple(p.getDynamicsInfo(self.target, -1, physicsClientId=c)[3:5])
-        self._target_inverse = p.invertTransform(*self._target_local)
+        # Asked once: it never changes, and the target's pose is read several times a physics step.
+        self._target_local = local_frame(c, self.target)
         v0 = list(self.trajectory.velocity(0.0))
         for body in (self.conveyor, self.target):
             p.resetBaseVelocity(body, v0, [0, 0, 0], physicsClientId=c)
@@ -137,8 +135,7 @@ class World:
         yaw_rate = (float(traj.heading(t + PHYSICS_DT)) - heading) / PHYSICS_DT
         p.resetBasePositionAndOrientation(self.conveyor, pos.tolist(), quat, physicsClientId=c)
         p.changeConstraint(self._belt, pos.tolist(), quat, maxForce=CONVEYOR_FORCE, physicsClientId=c)
-        base_pos, base_orn = p.multiplyTransforms(pos.tolist(), yaw_quat(heading + self.trial.object_yaw), *self._target_local)
-        p.resetBasePositionAndOrientation(self.target, base_pos, base_orn, physicsClientId=c)  # reset_frame_pose's
+        reset_frame_pose(c, self.target, pos.tolist(), yaw_quat(heading + self.trial.object_yaw), self._target_local)
         for body in (self.conveyor, self.target):
             p.resetBaseVelocity(body, v, [0.0, 0.0, yaw_rate], physicsClientId=c)
 
@@ -176,8 +173,7 @@ class World:
 
     def target_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """Pose of the target's own frame (bottom centre), not of its centre of mass."""
-        base_pos, base_orn = p.getBasePositionAndOrientation(self.target, physicsClientId=self.client)
-        pos, quat = p.multiplyTransforms(base_pos, base_orn, *self._target_inverse)  # frame_pose's
+        pos, quat = frame_pose(self.client, self.target, self._target_local)
         return np.array(pos), np.array(quat)
 
     def target_velocity(self) -> np.ndarray:
