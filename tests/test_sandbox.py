@@ -308,11 +308,13 @@ def test_every_fault_ends_only_its_trial_with_an_error_naming_it(tmp_path):
 
 def test_work_in_a_background_thread_between_decisions_is_counted(tmp_path):
     # A thread that spins from reset() on, while act() answers at once: its CPU time accrues while the
-    # episode computes, and counts. The allowance is small here (2 ms a decision; the agent itself needs
-    # a fraction of that), so the spinning thread, which gets a core's worth, exceeds it many times over.
+    # episode computes, and counts. It shares the episode's core, so it gets about half of the episode's
+    # time: a few ms a decision here, about 1.5 on a fast machine. The allowance is far below that (20 ms
+    # plus 0.5 ms a decision; the agent itself needs tens of µs a decision), so the thread exceeds it
+    # within a few decisions on any machine. (At 0.5 s to start, a fast CI machine ended the episode first.)
     plan = f"{_agent_seed(0)}:thread"
     spec = _file_agent(tmp_path, FAULTS, "Faults", {**FAST, "plan": plan})
-    out = _run(spec, [0, 1], limits=Limits(allowance_start=0.5, allowance_per_decision=0.002))
+    out = _run(spec, [0, 1], limits=Limits(allowance_start=0.02, allowance_per_decision=0.0005))
     assert out[0].row.outcome == "error" and "over its allowance" in out[0].row.error, out[0].row.error
     assert out[1].row.outcome != "error", out[1].row.error
 
