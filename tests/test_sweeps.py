@@ -35,3 +35,18 @@ def test_summaries_and_figures_come_from_the_trial_tables(tmp_path):
     assert draw_fig5(table, "blocks_3_6", (2.0, 1.0), tmp_path / "f.png").read_bytes()[:8] == PNG
     with pytest.raises(ValueError, match="no fixed run"):
         draw_fig5(table, "blocks_3_6", (3.0, 3.0), tmp_path / "g.png")
+
+
+def test_sweep_fig5_prints_each_point_it_draws(tmp_path):
+    from click.testing import CliRunner
+
+    from dgbench.cli import main
+
+    for label in ("fixed_look_ahead=2_time_budget=0.5", "fixed_look_ahead=4_time_budget=1"):
+        write_run(tmp_path / "fig5", label, range(4))
+    out = CliRunner().invoke(main, ["sweep", "fig5", "--plot-only", "--at", "2", "1", "--out", str(tmp_path / "fig5"),
+                                    "--figure", str(tmp_path / "f.png")], terminal_width=200)
+    assert out.exit_code == 0, out.output
+    lines = [line for line in out.output.splitlines() if "│" in line]
+    assert [[c.strip() for c in line.split("│")[1:3]] for line in lines] == [["2", "0.5"], ["4", "1"]]  # centre's T_L first
+    assert (tmp_path / "f.png").read_bytes()[:8] == PNG

@@ -115,6 +115,15 @@ def sweep_fig5(setup, centre, trials, workers, out_dir, figure, others_dir, plot
         path = draw_fig5(table, setup, centre, figure or Path(f"docs/fig5_{setup}.png"), others)
     except (ResultsError, ValueError) as e:
         _fail(str(e))
+    t = Table(title=f"fixed pairs around ({centre[0]:g} s, {centre[1]:g} s) on {setup} ({out_dir / setup})")
+    for col in ("T_L (s)", "T_T (s)", "n", "success [95% CI]", "grasp time (s)"):
+        t.add_column(col)
+    rows = [r for r in table.to_pylist() if r["setup"] == setup and r["look_ahead"] is not None]
+    for r in sorted(rows, key=lambda r: (r["look_ahead"] != centre[0], r["look_ahead"], r["time_budget"])):
+        gt = "-" if r["grasp_time_mean"] is None else f"{r['grasp_time_mean']:.2f}"
+        t.add_row(f"{r['look_ahead']:g}", f"{r['time_budget']:g}", str(r["n_trials"]),
+                  f"{r['success_rate']:.3f} [{r['ci_low']:.3f}, {r['ci_high']:.3f}]", gt)
+    console.print(t)
     console.print(f"wrote {path}")
 
 
