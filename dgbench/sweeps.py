@@ -100,6 +100,22 @@ def summary(out_dir: str | Path) -> pa.Table:
     return table.append_column("time_budget", pa.array([p[1] if p else None for p in pairs], pa.float64()))
 
 
+def others_on_first(results_dir: str | Path, setup: str, trials: int) -> pa.Table:
+    """Score rows of the agents other than ``fixed`` in `results_dir` on `setup`, over their first
+    `trials` trials only: the trials of the sweep's points, so that lines and points compare the
+    same episodes (a leaderboard run's 2,000 would put its own trial sample beside the points')."""
+    import dataclasses
+
+    import pyarrow.compute as pc
+
+    from .results.score import SCORE_SCHEMA, load_runs, score_run
+
+    runs, _ = load_runs(results_dir, exclude_mismatched=True)
+    rows = [score_run(dataclasses.replace(r, trials=r.trials.filter(pc.less(r.trials.column("trial_id"), trials))))
+            for r in runs if r.setup == setup and fixed_pair(r.agent) is None]
+    return pa.Table.from_pylist(rows, schema=SCORE_SCHEMA)
+
+
 def tuned_centre() -> tuple[float, float]:
     """The grid search's tuned pair (dgbench/data/tuned/grid_search.json)."""
     from .agent.tuned import default_path, read

@@ -44,9 +44,12 @@ def test_sweep_fig5_prints_each_point_it_draws(tmp_path):
 
     for label in ("fixed_look_ahead=2_time_budget=0.5", "fixed_look_ahead=4_time_budget=1"):
         write_run(tmp_path / "fig5", label, range(4))
+    write_run(tmp_path / "board", "grid_search", range(10))  # a leaderboard run: more trials than the points
     out = CliRunner().invoke(main, ["sweep", "fig5", "--plot-only", "--at", "2", "1", "--out", str(tmp_path / "fig5"),
-                                    "--figure", str(tmp_path / "f.png")], terminal_width=200)
+                                    "--trials", "4", "--with", str(tmp_path / "board"), "--figure", str(tmp_path / "f.png")],
+                             terminal_width=200)
     assert out.exit_code == 0, out.output
-    lines = [line for line in out.output.splitlines() if "│" in line]
-    assert [[c.strip() for c in line.split("│")[1:3]] for line in lines] == [["2", "0.5"], ["4", "1"]]  # centre's T_L first
+    lines = [[c.strip() for c in line.split("│")[1:5]] for line in out.output.splitlines() if "│" in line]
+    # the centre's T_L first; the other agent on the points' 4 trials, not its 10
+    assert lines == [["fixed", "2", "0.5", "4"], ["fixed", "4", "1", "4"], ["grid_search", "-", "-", "4"]]
     assert (tmp_path / "f.png").read_bytes()[:8] == PNG

@@ -88,15 +88,15 @@ def sweep_obstacles(agents, trials, workers, out_dir, figure, plot_only) -> None
               help="Results folder of the runs (default: results/sweeps/fig5; they go to its <setup>/).")
 @click.option("--figure", type=click.Path(path_type=Path), default=None, help="PNG (default: docs/fig5_<setup>.png).")
 @click.option("--with", "others_dir", type=click.Path(path_type=Path), default=None,
-              help="A results folder whose other agents on the setup (e.g. the meta-controllers) are drawn as lines.")
+              help="A results folder whose other agents on the setup (e.g. the meta-controllers) are drawn as lines, "
+                   "scored on the same first --trials trials as the points.")
 @_sweep_plot_only
 def sweep_fig5(setup, centre, trials, workers, out_dir, figure, others_dir, plot_only) -> None:
     """One meta-parameter at the tuned pair, the other varied (fixed runs, resumable), success and grasping time."""
     from ..agent.tuned import TunedFileError
-    from ..results.score import score as score_runs
     from ..results.store import ResultsError
     from ..results.sweep_plot import draw_fig5
-    from ..sweeps import fig5_points, summary, tuned_centre
+    from ..sweeps import fig5_points, others_on_first, summary, tuned_centre
 
     try:
         centre = tuple(centre) if centre else tuned_centre()
@@ -109,25 +109,21 @@ def sweep_fig5(setup, centre, trials, workers, out_dir, figure, others_dir, plot
         _run_sweep(fig5_points(setup, centre), trials, workers, out_dir)
     try:
         table = summary(out_dir)
-        others = score_runs(others_dir, write=False) if others_dir else None
-        if others is not None:
-            others = others.filter(_not_fixed(others))
+        others = others_on_first(others_dir, setup, trials) if others_dir else None
         path = draw_fig5(table, setup, centre, figure or Path(f"docs/fig5_{setup}.png"), others)
     except (ResultsError, ValueError) as e:
         _fail(str(e))
     t = Table(title=f"fixed pairs around ({centre[0]:g} s, {centre[1]:g} s) on {setup} ({out_dir / setup})")
-    for col in ("T_L (s)", "T_T (s)", "n", "success [95% CI]", "grasp time (s)"):
+    for col in ("agent", "T_L (s)", "T_T (s)", "n", "success [95% CI]", "grasp time (s)"):
         t.add_column(col)
     rows = [r for r in table.to_pylist() if r["setup"] == setup and r["look_ahead"] is not None]
-    for r in sorted(rows, key=lambda r: (r["look_ahead"] != centre[0], r["look_ahead"], r["time_budget"])):
+    rows.sort(key=lambda r: (r["look_ahead"] != centre[0], r["look_ahead"], r["time_budget"]))
+    for r in rows + (others.to_pylist() if others is not None else []):
+        fixed = r.get("look_ahead") is not None
         gt = "-" if r["grasp_time_mean"] is None else f"{r['grasp_time_mean']:.2f}"
-        t.add_row(f"{r['look_ahead']:g}", f"{r['time_budget']:g}", str(r["n_trials"]),
+        t.add_row("fixed" if fixed else r["agent"], f"{r['look_ahead']:g}" if fixed else "-",
+                  f"{r['time_budget']:g}" if fixed else "-", str(r["n_trials"]),
                   f"{r['success_rate']:.3f} [{r['ci_low']:.3f}, {r['ci_high']:.3f}]", gt)
     console.print(t)
     console.print(f"wrote {path}")
 
-
-def _not_fixed(table):
-    import pyarrow as pa
-
-    return pa.array([not a.startswith("fixed_") for a in table.column("agent").to_pylist()])

@@ -82,7 +82,7 @@ def draw_fig5(scores: pa.Table, setup: str, centre: tuple[float, float], out_png
               others: pa.Table | None = None) -> Path:
     """Success rate (top) and grasping time (bottom) against T_T at the centre's T_L (left) and
     against T_L at its T_T (right), the centre marked; `others` (score rows of other agents on
-    the setup, e.g. the meta-controllers) as horizontal lines."""
+    the setup, e.g. the meta-controllers, scored on the points' trials) as horizontal lines."""
     plt = _plt()
     la, tb = centre
     rows = [r for r in scores.to_pylist() if r["setup"] == setup and r["look_ahead"] is not None]
@@ -126,5 +126,6 @@ def draw_fig5(scores: pa.Table, setup: str, centre: tuple[float, float], out_png
         top.legend(fontsize=7, loc="lower right")
     n = sorted({r["n_trials"] for r in rows})
     fig.suptitle(f"{SETUP_TITLES.get(setup, setup)}: fixed meta-parameters around the tuned pair "
-                 f"({'/'.join(map(str, n))} trials per point; 95 % intervals; grasping time over successes)", fontsize=9)
+                 f"({'/'.join(map(str, n))} trials per point{'; dashed: other agents on the same trials' if extra else ''}; "
+                 "95 % intervals; grasping time over successes)", fontsize=9)
     return _save(fig, rows[0]["benchmark_version"] if rows else "", out_png)
