@@ -1,17 +1,21 @@
-"""The paper's Fig. 5 protocol: one meta-parameter swept, the other fixed, success with 95 % intervals.
+"""Statistics of the paper's Fig. 5 protocol: per point success with 95 % intervals, paired tests.
 
 T_L fixed at 2 s with T_T in {0.05, 0.1, 0.25, 0.5, 1, 2, 4} s, and T_T fixed at 1 s with T_L in
-{0, 1, 2, 3, 4, 6, 8} s; each point a `fixed` run of the first N frozen trials through the
-real runner (resumable: the same command carries on), stored under
-``results/bench/fig5/<setup>/``. Then, from the trial tables only: each point's success rate
-with its Wilson interval, the exact McNemar test of every budget against the smallest and
-the largest (the trials are paired), a chi-square test of equal success over the budgets,
-and the share of each point's plans that spent their whole budget (from the iteration
-tables, when there). Writes ``results/bench/fig5_<setup>.json`` and ``docs/fig5_<setup>.png``.
+{0, 1, 2, 3, 4, 6, 8} s; each point a `fixed` run of the first N frozen trials. The points are
+those of ``dgbench sweep fig5`` (same runs, same rows, in ``results/sweeps/fig5/<setup>/``),
+which also draws the figure; this script adds, from the trial tables only, the exact McNemar
+test of every budget against the smallest and the largest (the trials are paired), a
+chi-square test of equal success over the budgets and over the look-aheads, and the share of
+each point's plans that spent their whole budget (from the iteration tables, when stored:
+``dgbench sweep fig5`` stores none; the committed json's shares are of points rerun with
+``dgbench run --agent fixed --param ... --iterations full --out DIR``, then ``--out DIR`` here).
+Without ``--summary-only`` it runs the missing points first (resumable), through ``dgbench run``;
+``--sweep budget`` runs only the budget half (household, ``results/bench/fig5``).
+Writes ``results/bench/fig5_<setup>.json``.
 
-    python benchmarks/budget_sweep.py --setup blocks_3_6 --trials 300 --workers 2
+    dgbench sweep fig5 --setup blocks_3_6 --trials 300 --with results      # the runs and the figure
     python benchmarks/budget_sweep.py --setup blocks_3_6 --trials 300 --summary-only
-    python benchmarks/budget_sweep.py --setup household --trials 300 --sweep budget
+    python benchmarks/budget_sweep.py --setup household --trials 300 --sweep budget --out results/bench/fig5
 """
 
 from __future__ import annotations
@@ -82,7 +86,8 @@ def summarise(setup: str, trials: int, out: Path, kinds=("budget", "look_ahead")
             it = pq.read_table(ipath, columns=["trial_id", "grasp_ok", "plan_success", "plan_time", "time_budget"])
             sel = (column(it, "trial_id") < trials) & column(it, "grasp_ok").astype(bool)
             whole = ~column(it, "plan_success").astype(bool) & (column(it, "plan_time") >= column(it, "time_budget") - 1e-9)
-            row["plans_spending_whole_budget"] = float(whole[sel].mean()) if sel.any() else None
+            if sel.any():  # an empty table: a run that stored no iteration rows
+                row["plans_spending_whole_budget"] = float(whole[sel].mean())
         return row, dict(zip(ids.tolist(), ok.tolist()))
 
     report = {"setup": setup, "trials": trials, "budget_sweep": [], "look_ahead_sweep": []}
@@ -120,42 +125,12 @@ def summarise(setup: str, trials: int, out: Path, kinds=("budget", "look_ahead")
     return report
 
 
-def draw(report: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    panels = [p for p in (("budget_sweep", "time_budget", "time budget T_T (s)", f"T_L = {FIXED_LOOK_AHEAD:g} s"),
-                          ("look_ahead_sweep", "look_ahead", "look-ahead T_L (s)", f"T_T = {FIXED_BUDGET:g} s"))
-              if report[p[0]]]
-    fig, axes = plt.subplots(1, len(panels), figsize=(max(6.5, 5 * len(panels)), 3.6), sharey=True, squeeze=False)
-    axes = axes[0]
-    for ax, (key, x, xlabel, title) in zip(axes, panels):
-        rows = report[key]
-        xs = np.array([r[x] for r in rows])
-        ys = np.array([r["success"] for r in rows])
-        lo = ys - np.array([r["ci95"][0] for r in rows])
-        hi = np.array([r["ci95"][1] for r in rows]) - ys
-        ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", capsize=3)
-        if key == "budget_sweep":
-            ax.set_xscale("log")
-        ax.set_xlabel(xlabel)
-        ax.set_title(title)
-        ax.grid(alpha=0.3)
-    axes[0].set_ylabel("success rate (95 % Wilson interval)")
-    fig.suptitle(f"{report['setup']}: fixed pairs, {report['trials']} trials per point (the paper's Fig. 5 protocol)", fontsize=10)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=80)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--setup", default="blocks_3_6")
     ap.add_argument("--trials", type=int, default=300)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--out", type=Path, default=Path("results/bench/fig5"))
+    ap.add_argument("--out", type=Path, default=Path("results/sweeps/fig5"), help="the sweep's results folder")
     ap.add_argument("--summary-only", action="store_true", help="only summarise the stored runs")
     ap.add_argument("--sweep", choices=("both", "budget", "look_ahead"), default="both")
     args = ap.parse_args()
@@ -165,7 +140,6 @@ def main() -> None:
     report = summarise(args.setup, args.trials, args.out, kinds)
     Path("results/bench").mkdir(parents=True, exist_ok=True)
     Path(f"results/bench/fig5_{args.setup}.json").write_text(json.dumps(report, indent=1))
-    draw(report, Path(f"docs/fig5_{args.setup}.png"))
     for key in ("budget_sweep", "look_ahead_sweep"):
         for r in report[key]:
             whole = r.get("plans_spending_whole_budget")

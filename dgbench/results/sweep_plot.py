@@ -22,12 +22,12 @@ def _plt():
     return plt
 
 
-def _save(fig, version: str, out_png: str | Path) -> Path:
-    """The figure with its benchmark version in a corner, written as a PNG (folders made)."""
+def _save(fig, version: str, out_png: str | Path, rect=(0, 0, 1, 1)) -> Path:
+    """The figure with its benchmark version in a corner, laid out within `rect`, written as a PNG (folders made)."""
     import matplotlib.pyplot as plt
 
     fig.text(0.01, 0.005, version, fontsize=6, color="grey")
-    fig.tight_layout()
+    fig.tight_layout(rect=rect)
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)
@@ -91,7 +91,7 @@ def draw_fig5(scores: pa.Table, setup: str, centre: tuple[float, float], out_png
     if not any(s[2] for s in sweeps):
         raise ValueError(f"no fixed run on {setup} at T_L = {la:g} s or T_T = {tb:g} s to draw")
     extra = [r for r in (others.to_pylist() if others is not None else []) if r["setup"] == setup]
-    fig, axes = plt.subplots(2, 2, figsize=(9.0, 5.8), dpi=110, sharex="col")
+    fig, axes = plt.subplots(2, 2, figsize=(9.0, 6.2), dpi=110, sharex="col")
     for col, (key, xlabel, pts, fixed) in enumerate(sweeps):
         pts = sorted(pts, key=lambda r: r[key])
         x = np.array([r[key] for r in pts])
@@ -123,9 +123,17 @@ def draw_fig5(scores: pa.Table, setup: str, centre: tuple[float, float], out_png
         top.set_title(f"varying {'T_T' if key == 'time_budget' else 'T_L'}, {fixed}", fontsize=9)
         for ax in (top, bottom):
             ax.grid(alpha=0.3)
-        top.legend(fontsize=7, loc="lower right")
+    # One legend for all four panels, below them: inside, it hid points.
+    handles, labels = {}, {}
+    for ax in axes[0]:
+        for h, label in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(label, h)
+    labels = list(handles)
+    fig.legend([handles[k] for k in labels], labels, loc="lower center", ncol=min(len(labels), 4), fontsize=7,
+               frameon=False, bbox_to_anchor=(0.5, 0.0))
     n = sorted({r["n_trials"] for r in rows})
-    fig.suptitle(f"{SETUP_TITLES.get(setup, setup)}: fixed meta-parameters around the tuned pair "
-                 f"({'/'.join(map(str, n))} trials per point{'; dashed: other agents on the same trials' if extra else ''}; "
-                 "95 % intervals; grasping time over successes)", fontsize=9)
-    return _save(fig, rows[0]["benchmark_version"] if rows else "", out_png)
+    fig.suptitle(f"{SETUP_TITLES.get(setup, setup)}: fixed meta-parameters around the tuned pair\n"
+                 f"{'/'.join(map(str, n))} trials per point{'; dashed: other agents on the same trials' if extra else ''}; "
+                 "95 % intervals; grasping time over successes", fontsize=9)
+    rect = (0, 0.03 + 0.03 * ((len(labels) + 3) // 4), 1, 1)  # room for the legend's rows
+    return _save(fig, rows[0]["benchmark_version"] if rows else "", out_png, rect)
