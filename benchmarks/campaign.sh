@@ -26,7 +26,7 @@
 # schedule (STD_EVERY episodes per 0.05 step, default 500: 15,000 episodes, 2.6 h on 2 cores each):
 #   train_tl, train_t, train_l   dgbench train mc, resumable (t and l need refine's tuned pair)
 #   export      each variant's checkpoint, slim, to dgbench/data/mc/<variant>.zip (what the agents load)
-#   mc_table    mc_tl, mc_t, mc_l x 4 setups x 2,000 trials (needs export, from a worktree made after it,
+#   mc_table    mc_tl, mc_t, mc_l (or MC_AGENTS) x 4 setups x 2,000 trials (needs export, from a worktree made after it,
 #               so that the agents load the shipped checkpoints by default and their names carry no path)
 set -euo pipefail
 MAIN=${MAIN:?set MAIN to the main checkout (outputs go there)}
@@ -110,12 +110,12 @@ step_train_tl() { train_variant tl; }
 step_train_t() { train_variant t; }
 step_train_l() { train_variant l; }
 step_export() {
-  for v in tl t l; do
+  for v in ${MC_VARIANTS:-tl t l}; do  # MC_VARIANTS=tl: the one trained so far
     dg train export-mc --checkpoint "$MAIN/results/training/mc_$v/seed_0/checkpoint.zip" --out "$MAIN/dgbench/data/mc/$v.zip"
   done
 }
 step_mc_table() {
-  for a in mc_tl mc_t mc_l; do
+  for a in ${MC_AGENTS:-mc_tl mc_t mc_l}; do  # MC_AGENTS=mc_tl: one variant, while the others train
     for s in blocks_3_6 blocks_7_9 household cluttered_household; do
       dg run --agent "$a" --setup "$s" --trials 2000 --iterations sample --workers "$W" --out "$MAIN/results"
     done
