@@ -111,7 +111,7 @@ step_train_t() { train_variant t; }
 step_train_l() { train_variant l; }
 step_export() {
   for v in ${MC_VARIANTS:-tl t l}; do  # MC_VARIANTS=tl: the one trained so far
-    dg train export-mc --checkpoint "$MAIN/results/training/mc_$v/seed_0/checkpoint.zip" --out "$MAIN/dgbench/data/mc/$v.zip"
+    (cd "$MAIN" && dg train export-mc --checkpoint "results/training/mc_$v/seed_0/checkpoint.zip" --out "dgbench/data/mc/$v.zip")
   done
 }
 step_mc_table() {

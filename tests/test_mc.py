@@ -260,12 +260,16 @@ def test_the_record_says_how_it_was_trained_and_the_leaderboard_names_it(tiny_ru
     assert meta["command"] == ("dgbench train mc --variant tl --episodes 1000000 --seed 0 --std-every 5000 "
                                "--init-mean tuned --workers 1")
     assert meta["dgbench_version"] == __version__ and len(meta["commit"]) in (0, 40)
+    from dgbench.learning.mc_train import training_benchmark_version
+
+    assert meta["benchmark_version"] == training_benchmark_version("blocks_3_6")
+    assert meta["benchmark_version"].startswith("suite-") and meta["benchmark_version"].endswith(f"dgbench-{__version__}")
     assert meta["running_success"] == pytest.approx(second.success_rate)
     slim = export_actor(out / "checkpoint.zip", tmp_path / "tl.zip")
     lines = leaderboard_lines({"tl": slim, "t": tmp_path / "t.zip"})
     assert "- `mc_t`: not shipped yet (dgbench/data/mc/t.zip)" in lines
     (tl,) = [line for line in lines if line.startswith("- `mc_tl`")]
-    assert f"{meta['episodes']:,} episodes" in tl and "every 5,000 episodes (the paper's)" in tl and meta["command"] in tl
+    assert f"{meta['episodes']:,} episodes on `blocks_3_6`" in tl and f"benchmark `{meta['benchmark_version']}`" in tl and "every 5,000 episodes (the paper's)" in tl and meta["command"] in tl
     assert "started at the grid search's tuned pair (" in tl and " core-hours; " in tl
     (tmp_path / "bad.zip").write_text("not a zip")
     assert "not a dgbench meta-controller checkpoint" in leaderboard_lines({"l": tmp_path / "bad.zip"})[-1]

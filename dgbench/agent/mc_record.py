@@ -68,7 +68,8 @@ def leaderboard_lines(paths: dict[str, Path] | None = None) -> list[str]:
             out.append(f"- `mc_{variant}`: {str(e).replace(str(path), name)}")
             continue
         success = r.get("running_success")
-        parts = [f"{int(r.get('episodes', 0)):,} episodes", schedule_text(r), start_text(r), f"seed {r.get('seed', '?')}"]
+        parts = [f"{int(r.get('episodes', 0)):,} episodes on `{r.get('setup', '?')}`", schedule_text(r), start_text(r),
+                 f"seed {r.get('seed', '?')}"]
         if success is not None:
             parts.append(f"running success {float(success):.3f} over its last 1,000 training episodes")
         if r.get("cpu_seconds") is not None:
@@ -78,7 +79,9 @@ def leaderboard_lines(paths: dict[str, Path] | None = None) -> list[str]:
             parts.append(f"`{r['command']}`")
         if r.get("commit"):
             parts.append(f"commit {str(r['commit'])[:10]}")
-        if r.get("dgbench_version"):
+        if r.get("benchmark_version"):
+            parts.append(f"benchmark `{r['benchmark_version']}`")
+        elif r.get("dgbench_version"):
             parts.append(f"dgbench {r['dgbench_version']}")
         out.append(f"- `mc_{variant}` ({name}): " + "; ".join(parts))
     return out

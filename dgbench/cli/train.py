@@ -120,14 +120,18 @@ def train_mc(variant, episodes, workers, seed, out, fixed_look_ahead, fixed_time
               help="Default: the package's dgbench/data/mc/<variant>.zip, which the mc agents load.")
 def train_export_mc(checkpoint, out) -> None:
     """Ships a trained meta-controller: a slim copy (weights and record, no optimizer state)."""
-    from ..learning.mc_train import TrainingError, export_actor, read_meta
+    from ..learning.mc_train import TrainingError, export_actor, read_meta, training_benchmark_version
 
     try:
         meta = read_meta(checkpoint)
     except (TrainingError, OSError, ValueError) as e:
         _fail(str(e))
     out = out or Path(__file__).resolve().parents[1] / "data" / "mc" / f"{meta['variant']}.zip"
-    path = export_actor(checkpoint, out, {"exported_from": str(checkpoint)})
+    note = {"exported_from": _relative(checkpoint)}
+    if "benchmark_version" not in meta:  # a record from before the field: the version its setup has now
+        note["benchmark_version"] = training_benchmark_version(meta["setup"])
+        note["benchmark_version_from"] = "export"
+    path = export_actor(checkpoint, out, note)
     console.print(f"wrote [bold]{path}[/] ({path.stat().st_size / 1e3:.0f} kB): mc_{meta['variant']} after "
                   f"{meta['episodes']:,} episodes, {meta['steps']:,} steps")
 
@@ -183,3 +187,11 @@ def eval_predictor(weights, cases, seed, out_dir, plot_path) -> None:
     console.print(f"goal (MLP below constant velocity at every look-ahead >= 2 s; no worse on linear): {verdict}  "
                   + ", ".join(f"{k} worst MLP/CV {v['worst_ratio_mlp_over_cv']:.2f}" for k, v in report.goal.items() if k != "all_met"))
     console.print("wrote " + ", ".join(str(p) for p in paths) + f" ({report.seconds:.0f} s)")
+
+
+def _relative(path: Path) -> str:
+    """`path` relative to the current folder where it lies below it (a record names no machine's folders)."""
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)

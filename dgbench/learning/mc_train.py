@@ -190,6 +190,16 @@ class TrainResult:
     success_rate: float  # over the last RUNNING episodes
 
 
+def training_benchmark_version(setup: str) -> str:
+    """The benchmark version of the episodes a run trains on: its setup's suite, the default cost
+    model (the environment's), this dgbench."""
+    from ..pipeline.clock import COST_MODEL
+    from ..runner import benchmark_version
+    from ..scenario.suites import load_setup
+
+    return benchmark_version(load_setup(setup).checksum, COST_MODEL.version)
+
+
 def command_of(config: TrainConfig, fixed: dict, every: int, init_mean: str = "centre") -> str:
     """The `dgbench train mc` command that trains (or resumes) this run, its fixed value spelled
     out; the folder and executor are left out (the weights do not depend on them; the workers,
@@ -393,6 +403,7 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
         counts = np.zeros(config.workers, np.int64)
         saved = [len(rows)]  # episodes at the last save
         commit = _commit()  # of the code this (resumed) run trains with
+        version = training_benchmark_version(config.setup)
 
         def save():
             recent = [r["success"] for r in rows[-RUNNING:]]
@@ -403,7 +414,8 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
                  "init_mean": init_mean, "mean_init": mean_init, **spent,
                  "cpu_seconds": None if used is None else cpu_before + used, "cpu_seconds_from_episode": cpu_from,
                  "running_success": float(np.mean(recent)) if recent else None,
-                 "command": command_of(config, fixed, every, init_mean), "commit": commit, "dgbench_version": __version__}
+                 "command": command_of(config, fixed, every, init_mean), "commit": commit, "dgbench_version": __version__,
+                 "benchmark_version": version}
             _write_log(rows, log_path)  # the log first: a checkpoint never counts episodes the log lacks
             _atomic_save(model, ckpt, m)
             if snapshot_due(saved[0], len(rows)):
