@@ -116,7 +116,7 @@ step_export() {
 }
 step_mc_table() {
   for a in ${MC_AGENTS:-mc_tl mc_t mc_l}; do  # MC_AGENTS=mc_tl: one variant, while the others train
-    for s in blocks_3_6 blocks_7_9 household cluttered_household; do
+    for s in ${MC_SETUPS:-blocks_3_6 blocks_7_9 household cluttered_household}; do  # MC_SETUPS: another order
       dg run --agent "$a" --setup "$s" --trials 2000 --iterations sample --workers "$W" --out "$MAIN/results"
     done
   done
