@@ -122,10 +122,12 @@ def test_std_schedule():
         std_at(10, 0)
 
 
-def test_callback_applies_the_schedule():
+def test_callback_applies_the_schedule(tmp_path, monkeypatch):
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "sb3"))  # where SB3's default logger would make its folder
     model = build_ppo(DummyVecEnv([_Stub]), seed=0, n_steps=8, batch_size=8)
     cb = StdSchedule(episodes=94_999)  # a resumed run: the next finished episode crosses 95,000
     model.learn(total_timesteps=8, callback=cb)
+    assert not (tmp_path / "sb3").exists()  # no log folder left behind, at every learn()
     assert cb.episodes >= 95_000
     assert model.policy.std == pytest.approx(0.05)
     cb = StdSchedule(episodes=4_998)

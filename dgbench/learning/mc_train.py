@@ -331,7 +331,7 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    from .ppo import STD_EVERY, McPolicy, StdSchedule, build_ppo, std_at
+    from .ppo import STD_EVERY, McPolicy, StdSchedule, build_ppo, std_at, without_sb3_log
 
     torch.set_num_threads(1)
     if config.variant not in VARIANTS:
@@ -381,7 +381,7 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
     overrides = {k: v for k, v in (("n_steps", config.n_steps), ("batch_size", config.batch_size)) if v is not None}
     try:
         if meta is not None:
-            model = PPO.load(ckpt, env=vec, device="cpu", custom_objects={"policy_class": McPolicy})
+            model = without_sb3_log(PPO.load(ckpt, env=vec, device="cpu", custom_objects={"policy_class": McPolicy}))
             model.set_random_seed(env_seed)
         else:
             model = build_ppo(vec, env_seed, mean_init=mean_init, **overrides)

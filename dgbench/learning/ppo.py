@@ -141,4 +141,13 @@ def build_ppo(env, seed: int, mean_init=None, **overrides):
     kwargs = {**PPO_DEFAULTS, **overrides}
     if mean_init is not None:
         kwargs["policy_kwargs"] = {"mean_init": [float(x) for x in mean_init]}
-    return PPO(McPolicy, env, gamma=GAMMA, seed=seed, device="cpu", verbose=0, **kwargs)
+    return without_sb3_log(PPO(McPolicy, env, gamma=GAMMA, seed=seed, device="cpu", verbose=0, **kwargs))
+
+
+def without_sb3_log(model):
+    """`model` with a logger that writes nothing: SB3's default one makes an empty /tmp/SB3-<time>
+    folder at every learn() (dgbench's training keeps its own log)."""
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
