@@ -4,7 +4,8 @@ T_L fixed at 2 s with T_T in {0.05, 0.1, 0.25, 0.5, 1, 2, 4} s, and T_T fixed at
 {0, 1, 2, 3, 4, 6, 8} s; each point a `fixed` run of the first N frozen trials. The points are
 those of ``dgbench sweep fig5`` (same runs, same rows, in ``results/sweeps/fig5/<setup>/``),
 which also draws the figure; this script adds, from the trial tables only, the exact McNemar
-test of every budget against the smallest and the largest (the trials are paired), a
+test of every budget against the smallest and the largest and of every look-ahead against the
+centre's (the trials are paired), a
 chi-square test of equal success over the budgets and over the look-aheads, and the share of
 each point's plans that spent their whole budget (from the iteration tables, when stored:
 ``dgbench sweep fig5`` stores none; the committed json's shares are of points rerun with
@@ -122,6 +123,8 @@ def summarise(setup: str, trials: int, out: Path, kinds=("budget", "look_ahead")
     table = [counts((la, FIXED_BUDGET)) for la in LOOK_AHEADS]
     chi2, p, dof, _ = chi2_contingency(np.array(table))
     report["look_ahead_chi2"] = {"chi2": float(chi2), "dof": int(dof), "p": float(p)}
+    centre = (FIXED_LOOK_AHEAD, FIXED_BUDGET)
+    report["look_ahead_paired"] = [paired((la, FIXED_BUDGET), centre) for la in LOOK_AHEADS if (la, FIXED_BUDGET) != centre]
     return report
 
 
@@ -146,7 +149,7 @@ def main() -> None:
             print(f"T_L={r['look_ahead']:<4g} T_T={r['time_budget']:<5g} success {r['success']:.3f} "
                   f"[{r['ci95'][0]:.3f}, {r['ci95'][1]:.3f}]" + (f"  whole-budget plans {whole:.1%}" if whole is not None else ""))
     print("budgets, chi-square:", report.get("budget_chi2"), " look-aheads:", report.get("look_ahead_chi2"))
-    for pr in report.get("budget_paired", []):
+    for pr in report.get("budget_paired", []) + report.get("look_ahead_paired", []):
         print(f"  {pr['a']} vs {pr['b']}: {pr['difference']:+.3f} (McNemar p = {pr['mcnemar_p']:.3f}, n = {pr['n']})")
 
 
