@@ -84,6 +84,19 @@ def _report(args, argv, steps: int, rows: list, meta: dict, wall: float) -> int:
           f"({report['steps_per_episode']:.0f} steps each) in {learn:.0f} s: {report['steps_per_second']:.1f} steps/s, "
           f"{eps:.3f} episodes/s ({report['episodes_per_second_per_core']:.3f} per core); PPO updates "
           f"{report['update_share']:.1%} of the time")
+    if args.source is not None and rows:  # the curve's level: running success (past 1,000 episodes) at each 1,000
+        import numpy as np
+
+        ok = np.cumsum([0.0] + [float(r["success"]) for r in rows])
+        i = np.arange(1, len(rows) + 1)
+        running = (ok[i] - ok[np.maximum(0, i - 1000)]) / np.minimum(i, 1000)
+        marks = {int(n): float(running[n - 1]) for n in range(1000, len(rows) + 1, 1000)}
+        report["running_success_every_1000"] = marks
+        if len(rows) > 1000:
+            late = running[1000:]
+            report["running_success_range_after_1000"] = [float(late.min()), float(late.max())]
+            print(f"  running success after episode 1,000: {late.min():.3f} to {late.max():.3f}; at each 1,000: "
+                  + " ".join(f"{v:.3f}" for v in marks.values()))
     if per_episode is not None:
         print(f"  {report['cpu_seconds'] / 3600:.2f} core-hours measured over episodes "
               f"{report['cpu_seconds_from_episode']:,}-{len(rows):,}: {per_episode:.2f} core-s per episode")
