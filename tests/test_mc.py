@@ -282,11 +282,22 @@ def test_the_record_says_how_it_was_trained_and_the_leaderboard_names_it(tiny_ru
                                    "(compressed 10x against the paper's 5,000 and 150,000 episodes)")
 
 
-def test_agent_without_checkpoint_says_how_to_make_one():
+def test_agent_without_checkpoint_says_how_to_make_one(tmp_path, monkeypatch):
+    import dgbench_agents.mc as mc
+
+    monkeypatch.setattr(mc, "shipped_path", lambda variant: tmp_path / f"{variant}.zip")  # as before one ships
+    with pytest.raises(ValueError, match=r"no checkpoint at .*tl\.zip.*dgbench train mc --variant tl"):
+        mc.MCTLAgent()
+
+
+def test_the_shipped_mc_tl_acts_out_of_the_box():
+    from dgbench.agent.mc_record import read_record, shipped_path
     from dgbench_agents.mc import MCTLAgent
 
-    with pytest.raises(ValueError, match=r"no checkpoint at .*tl\.zip.*dgbench train mc --variant tl"):
-        MCTLAgent()
+    record = read_record(shipped_path("tl"))
+    assert record["variant"] == "tl" and record["episodes"] >= 1000 and record["benchmark_version"].startswith("suite-")
+    p = MCTLAgent().act(Observation.from_history([IterationState.zeros()]))
+    assert ACTION_LOW[0] <= p.look_ahead <= ACTION_HIGH[0] and ACTION_LOW[1] <= p.time_budget <= ACTION_HIGH[1]
 
 
 def test_cli_train_mc_needs_a_fixed_value(monkeypatch, tmp_path):
