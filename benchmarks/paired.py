@@ -1,0 +1,36 @@
+"""Two runs of one setup paired on the trials both ran: each's success, the difference with its
+95 % Newcombe interval, b and c, and McNemar's exact p (what `dgbench score --against` gives
+within one results folder, for runs in different folders: a sweep's point against a leaderboard run).
+
+    python benchmarks/paired.py results/cluttered_household/mc_tl.parquet \\
+        "results/sweeps/fig5/cluttered_household/fixed_look_ahead=1_time_budget=1.parquet"
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("a", type=Path, help="a run's trial table")
+    ap.add_argument("b", type=Path, help="the run it is paired against")
+    args = ap.parse_args(argv)
+
+    from dgbench.results.score import _load_run, paired_row
+
+    a, b = _load_run(args.a), _load_run(args.b)
+    if a.setup != b.setup or a.benchmark_version != b.benchmark_version:
+        print(f"not comparable: {a.setup} {a.benchmark_version} against {b.setup} {b.benchmark_version}", file=sys.stderr)
+        return 2
+    r = paired_row(a, b)
+    print(f"{a.agent} against {b.agent} on {r['n_common']} common {a.setup} trials: {r['success_rate']:.3f} vs "
+          f"{r['success_rate_against']:.3f}, difference {r['difference']:+.3f} [{r['ci_low']:+.3f}, {r['ci_high']:+.3f}], "
+          f"b = {r['b']}, c = {r['c']}, McNemar p = {r['mcnemar_p']:.3g}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
