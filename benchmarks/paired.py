@@ -19,9 +19,9 @@ def main(argv=None) -> int:
     ap.add_argument("b", type=Path, help="the run it is paired against")
     args = ap.parse_args(argv)
 
-    from dgbench.results.score import _load_run, paired_row
+    from dgbench.results.score import load_run, paired_row
 
-    a, b = _load_run(args.a), _load_run(args.b)
+    a, b = load_run(args.a), load_run(args.b)
     if a.setup != b.setup or a.benchmark_version != b.benchmark_version:
         print(f"not comparable: {a.setup} {a.benchmark_version} against {b.setup} {b.benchmark_version}", file=sys.stderr)
         return 2

@@ -150,7 +150,7 @@ def _only(table: pa.Table, column: str, path: Path, what: str) -> str | None:
     return values[0] if values else None
 
 
-def _load_run(path: Path) -> Run:
+def load_run(path: Path) -> Run:
     """The run whose trial file is (or, while its trials are still in parts, will be) `path`:
     parts count as stored trials, as they do for the runner's resume."""
     parts = path.with_name(path.name[: -len(TRIALS_SUFFIX)] + PARTS_SUFFIX)
@@ -234,7 +234,7 @@ def load_runs(results_dir: str | os.PathLike, exclude_mismatched: bool = False) 
                         for d in Path(results_dir).glob(f"*/*{PARTS_SUFFIX}")
                         if d.is_dir() and d.parent.name not in RESERVED_FOLDERS
                         and not d.with_name(d.name[: -len(PARTS_SUFFIX)] + TRIALS_SUFFIX).exists())
-    runs = [_load_run(p) for p in files]
+    runs = [load_run(p) for p in files]
     seen: dict[tuple[str, str], Path] = {}
     for r in runs:
         key = (r.setup, r.agent)
