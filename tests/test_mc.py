@@ -206,6 +206,24 @@ def test_curve_over_seed_folders(tmp_path):
     assert plot_curve(tmp_path) == tmp_path / "training_curve.png" and (tmp_path / "training_curve.png").stat().st_size > 0
 
 
+def test_train_curves_tables_the_cost_and_draws_every_variant(tiny_run, tmp_path):
+    from click.testing import CliRunner
+
+    from dgbench.cli import main
+    from dgbench.learning.mc_curves import summarize
+
+    out, _, second = tiny_run
+    (row,) = summarize(out.parents[1])
+    assert row["agent"] == "mc_tl" and row["seeds"] == 1 and row["episodes"] == second.episodes
+    assert row["steps"] == second.steps and row["core_hours"] > 0 and row["core_hours_counted_from"] == 0
+    r = CliRunner().invoke(main, ["train", "curves", "--training", str(out.parents[1]), "--figure", str(tmp_path / "c.png")])
+    assert r.exit_code == 0, r.output
+    assert "mc_tl" in r.output and (tmp_path / "c.png").stat().st_size > 0
+    (tmp_path / "empty").mkdir()
+    r = CliRunner().invoke(main, ["train", "curves", "--training", str(tmp_path / "empty"), "--figure", str(tmp_path / "d.png")])
+    assert r.exit_code != 0 and "no mc_<variant>/seed_<S>/ run" in r.output and not (tmp_path / "d.png").exists()
+
+
 def test_resume_refuses_another_variant(tiny_run):
     out, _, _ = tiny_run
     with pytest.raises(TrainingError, match="mc_tl checkpoint"):

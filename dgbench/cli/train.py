@@ -136,6 +136,35 @@ def train_export_mc(checkpoint, out) -> None:
                   f"{meta['episodes']:,} episodes, {meta['steps']:,} steps")
 
 
+@train.command("curves")
+@click.option("--training", "training_dir", type=click.Path(path_type=Path, file_okay=False), default=Path("results/training"),
+              show_default=True, help="The folder of mc_<variant>/seed_<S>/ runs.")
+@click.option("--figure", type=click.Path(path_type=Path), default=Path("docs/training_curves.png"), show_default=True)
+def train_curves(training_dir, figure) -> None:
+    """The meta-controller variants' training side by side: a table of their cost and one figure of their curves."""
+    from ..learning.mc_curves import PAPER_EPISODES, plot_curves, summarize
+
+    if not training_dir.is_dir():
+        _fail(f"{training_dir}: no such folder; train with `dgbench train mc` first")
+    rows = summarize(training_dir)
+    if not rows:
+        _fail(f"{training_dir}: no mc_<variant>/seed_<S>/ run with a log and checkpoint")
+    table = Table(title=f"training under {training_dir}")
+    for col in ("agent", "seeds", "episodes", "steps", "std every", "fixed", "success (last 1,000)", "wall h", "core h"):
+        table.add_column(col, justify="left" if col in ("agent", "fixed") else "right")
+    for r in rows:
+        core = f"{r['core_hours']:.2f}" + (f" (from ep. {r['core_hours_counted_from']:,})" if r["core_hours_counted_from"] else "")
+        every = r["std_every"] if isinstance(r["std_every"], list) else f"{r['std_every']:,} ({r['compression']:g}x compressed)"
+        table.add_row(r["agent"], str(r["seeds"]), f"{r['episodes']:,}", f"{r['steps']:,}", str(every),
+                      ", ".join(f"{k} {v:g} s" for k, v in r["fixed"].items()) or "-",
+                      f"{r['running_success']:.3f}" if r["running_success"] is not None else "-",
+                      f"{r['wall_hours']:.2f}", core)
+    console.print(table)
+    console.print(f"the paper's schedule: std from 1 down by 0.05 every 5,000 episodes, {PAPER_EPISODES:,} episodes a seed")
+    path = plot_curves(training_dir, figure)
+    console.print(f"wrote [bold]{path}[/]")
+
+
 @main.group("eval")
 def eval_group() -> None:
     """Evaluates the learned components against their baselines."""
