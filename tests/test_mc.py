@@ -290,7 +290,12 @@ def test_the_record_says_how_it_was_trained_and_the_leaderboard_names_it(tiny_ru
     assert "- `mc_t`: not shipped yet (dgbench/data/mc/t.zip)" in lines
     (tl,) = [line for line in lines if line.startswith("- `mc_tl`")]
     assert f"{meta['episodes']:,} episodes on `blocks_3_6`" in tl and f"benchmark `{meta['benchmark_version']}`" in tl and "every 5,000 episodes (the paper's)" in tl and meta["command"] in tl
-    assert "started at the grid search's tuned pair (" in tl and " core-hours; " in tl
+    look, budget = meta["mean_init"]
+    assert f"started at the grid search's tuned pair (T_L {look:g} s, T_T {budget:g} s)" in tl and " core-hours; " in tl
+    from dgbench.agent.mc_record import start_text
+
+    assert start_text({"init_mean": "tuned", "mean_init": [1.0], "controls": ["time_budget"], "fixed": {"look_ahead": 2.0}}) == (
+        "T_L fixed at 2 s; started at the grid search's tuned value (T_T 1 s)")
     (tmp_path / "bad.zip").write_text("not a zip")
     assert "not a dgbench meta-controller checkpoint" in leaderboard_lines({"l": tmp_path / "bad.zip"})[-1]
     meta["std_every"] = 500

@@ -20,6 +20,7 @@ RECORD_NAME = "dgbench_mc.json"  # the record's member in a checkpoint zip
 VARIANTS = ("tl", "t", "l")
 PAPER_STD_EVERY = 5000  # the paper's schedule: std from 1 down by 0.05 every 5,000 episodes ...
 PAPER_EPISODES = 150_000  # ... to 0.05, then on to 150,000 episodes
+SYMBOLS = {"look_ahead": "T_L", "time_budget": "T_T"}  # the paper's names of the two controls
 
 
 def shipped_path(variant: str) -> Path:
@@ -46,11 +47,17 @@ def schedule_text(record: dict) -> str:
 
 
 def start_text(record: dict) -> str:
-    """Where the record's policy started (its action means), the choice the paper leaves open."""
+    """Where the record's policy started (its action means, the choice the paper leaves open), after
+    the value a one-control variant keeps fixed."""
+    fixed = "; ".join(f"{SYMBOLS.get(k, k)} fixed at {v:g} s" for k, v in (record.get("fixed") or {}).items())
     if record.get("init_mean") == "tuned":
-        values = ", ".join(f"{v:g} s" for v in record.get("mean_init") or [])
-        return f"started at the grid search's tuned pair ({values})"
-    return "started at the centre of the action box"
+        means, controls = record.get("mean_init") or [], record.get("controls") or []
+        names = [SYMBOLS.get(c, c) + " " for c in controls] if len(controls) == len(means) else [""] * len(means)
+        values = ", ".join(f"{n}{v:g} s" for n, v in zip(names, means))
+        start = f"started at the grid search's tuned {'pair' if len(means) > 1 else 'value'} ({values})"
+    else:
+        start = "started at the centre of the action box"
+    return f"{fixed}; {start}" if fixed else start
 
 
 def leaderboard_lines(paths: dict[str, Path] | None = None) -> list[str]:
