@@ -10,7 +10,7 @@ import pyarrow as pa
 from .score import PAPER_NAMES, SETUP_TITLES, Z95
 
 _COLOURS = {"random": "#7f7f7f", "grid_search": "#1f77b4", "bo": "#ff7f0e", "online_ik": "#2ca02c",
-            "online_reachability": "#9467bd", "mc_t": "#8c564b", "mc_l": "#e377c2", "mc_tl": "#d62728"}
+            "online_reachability": "#9467bd", "mc_t": "#17becf", "mc_l": "#e377c2", "mc_tl": "#d62728"}
 
 
 def _plt():
