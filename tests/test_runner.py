@@ -181,8 +181,11 @@ class KillsItsWorkerOnce(FixedAgent):
     def act(self, obs):
         done = int(self.marker.read_text()) if self.marker.exists() else 0
         if done < self.times:
-            self.marker.write_text(str(done + 1))
+            tmp = self.marker.with_name(self.marker.name + ".tmp")
+            tmp.write_text(str(done + 1))
+            os.replace(tmp, self.marker)  # whole or not at all: a rerun's reader never sees it half-written
             os.kill(os.getppid(), signal.SIGKILL)  # the episode runs in a child forked from the worker
+            os._exit(1)  # and goes with it: an orphan acting on would race the rerun for the marker
         return super().act(obs)
 '''
 
