@@ -14,17 +14,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .mc_train import RUNNING, VARIANTS, _running, read_log, read_meta
+from ..agent.mc_record import PAPER_EPISODES, PAPER_STD_EVERY, VARIANTS
+from .mc_train import RUNNING, read_meta, seed_curves
 
-PAPER_EPISODES, PAPER_STD_EVERY = 150_000, 5_000
+__all__ = ["PAPER_EPISODES", "plot_curves", "summarize", "variant_dirs"]
 MIN_WINDOW = 50  # the running rate over fewer episodes is noise; the curves start after it
 
 
 def variant_dirs(training_dir: str | os.PathLike) -> dict[str, Path]:
     """mc_<variant> folders that hold at least one seed with a log, in the paper's order (tl, t, l)."""
     root = Path(training_dir)
-    found = {v: root / f"mc_{v}" for v in ("tl", "t", "l") if v in VARIANTS}
-    return {v: d for v, d in found.items() if list(d.glob("seed_*/episodes.parquet"))}
+    return {v: root / f"mc_{v}" for v in VARIANTS if list((root / f"mc_{v}").glob("seed_*/episodes.parquet"))}
 
 
 def summarize(training_dir: str | os.PathLike) -> list[dict]:
@@ -51,7 +51,6 @@ def summarize(training_dir: str | os.PathLike) -> list[dict]:
             "wall_hours": sum(m.get("rollout_seconds", 0.0) + m.get("update_seconds", 0.0) for m in metas) / 3600,
             "core_hours": sum(m.get("cpu_seconds") or 0.0 for m in metas) / 3600,
             "core_hours_counted_from": max(int(m.get("cpu_seconds_from_episode", 0)) for m in metas),
-            "commands": sorted({m.get("command", "") for m in metas}),
         })
     return rows
 
@@ -70,20 +69,18 @@ def plot_curves(training_dir: str | os.PathLike, out: str | os.PathLike) -> Path
     setups = set()
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 5), sharex=True, gridspec_kw={"height_ratios": (3, 1)})
     for variant, folder in dirs.items():
-        logs = [read_log(p) for p in sorted(folder.glob("seed_*/episodes.parquet"))]
-        logs = [log for log in logs if log]
-        if not logs:
+        curves = seed_curves(folder)
+        if curves is None:
             continue
+        mean, sd, stds, seeds = curves
         setups.update(read_meta(c)["setup"] for c in folder.glob("seed_*/checkpoint.zip"))
-        n = min(len(log) for log in logs)
-        stack = np.stack([_running(np.asarray([r["success"] for r in log[:n]], np.float64)) for log in logs])
-        x = np.arange(1, n + 1)
-        mean = stack.mean(0)
+        x = np.arange(1, len(mean) + 1)
         shown = x > MIN_WINDOW
-        line, = top.plot(x[shown], mean[shown], lw=1.2, label=f"mc_{variant} ({len(logs)} seed{'s' if len(logs) > 1 else ''}, {n:,} episodes)")
-        if len(logs) > 1:
-            top.fill_between(x[shown], (mean - stack.std(0))[shown], (mean + stack.std(0))[shown], color=line.get_color(), alpha=0.25)
-        bottom.plot(x, [r["std"] for r in logs[0][:n]], color=line.get_color(), lw=1)
+        line, = top.plot(x[shown], mean[shown], lw=1.2,
+                         label=f"mc_{variant} ({seeds} seed{'s' if seeds > 1 else ''}, {len(mean):,} episodes)")
+        if seeds > 1:
+            top.fill_between(x[shown], (mean - sd)[shown], (mean + sd)[shown], color=line.get_color(), alpha=0.25)
+        bottom.plot(x, stds, color=line.get_color(), lw=1)
     top.set(ylabel=f"success (past {RUNNING:,} episodes)", ylim=(0, 1), title="meta-controller training on " + ", ".join(sorted(setups)))
     top.legend(loc="lower right", fontsize=8)
     top.grid(alpha=0.3)

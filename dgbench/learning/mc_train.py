@@ -458,28 +458,35 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
                        float(success.mean()) if len(success) else float("nan"))
 
 
+def seed_curves(variant_dir: Path) -> tuple[np.ndarray, np.ndarray, list[float], int] | None:
+    """A variant's running success over its seed folders, cut to the shortest log: the mean and std over
+    seeds, the first seed's std schedule (the same for every seed), and the seed count; None if none has an episode."""
+    logs = [read_log(p) for p in sorted(Path(variant_dir).glob("seed_*/episodes.parquet"))]
+    logs = [log for log in logs if log]
+    if not logs:
+        return None
+    n = min(len(log) for log in logs)
+    stack = np.stack([_running(np.asarray([r["success"] for r in log[:n]], np.float64)) for log in logs])
+    return stack.mean(0), stack.std(0), [r["std"] for r in logs[0][:n]], len(logs)
+
+
 def plot_curve(variant_dir: Path) -> Path | None:
     """``training_curve.png`` in `variant_dir`: the running success rate, mean and spread over seed folders."""
-    logs = sorted(variant_dir.glob("seed_*/episodes.parquet"))
-    curves = [np.asarray([r["success"] for r in read_log(p)], np.float64) for p in logs]
-    curves = [_running(c) for c in curves if len(c)]
-    if not curves:
+    curves = seed_curves(variant_dir)
+    if curves is None:
         return None
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    n = min(len(c) for c in curves)
-    stack = np.stack([c[:n] for c in curves])
-    mean, sd = stack.mean(0), stack.std(0)
-    x = np.arange(1, n + 1)
+    mean, sd, stds, seeds = curves
+    x = np.arange(1, len(mean) + 1)
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.plot(x, mean, label=f"mean of {len(curves)} seed(s)")
-    if len(curves) > 1:
+    ax.plot(x, mean, label=f"mean of {seeds} seed(s)")
+    if seeds > 1:
         ax.fill_between(x, mean - sd, mean + sd, alpha=0.3, label="±1 std over seeds")
     ax.set(xlabel="episode", ylabel=f"success rate (past {RUNNING:,} episodes)", ylim=(0, 1), title=variant_dir.name)
-    stds = [r["std"] for r in read_log(logs[0])][:n]  # the exploration schedule (the same for every seed)
     if stds:
         twin = ax.twinx()
         twin.plot(x, stds, color="grey", lw=0.8, ls="--", label="policy std (schedule)")
