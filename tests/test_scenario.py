@@ -32,6 +32,29 @@ def test_round_trip_is_exact_and_byte_stable(small, tmp_path):
     assert again.read_bytes() == path.read_bytes()
 
 
+def test_gzip_file_holds_the_same_suite_and_bytes_are_stable(small, tmp_path):
+    """The frozen suites are stored as .json.gz: same content, same checksum, no timestamp in the bytes."""
+    s, path = small
+    gz = scenario.save(s, tmp_path / "blocks_3_6.json.gz")
+    assert gz.read_bytes()[:2] == b"\x1f\x8b"
+    assert scenario.read_text(gz) == path.read_text()
+    loaded = load_file(gz)
+    assert loaded == s and loaded.checksum == load_file(path).checksum
+    again = scenario.save(loaded, tmp_path / "again.json.gz")
+    assert again.read_bytes() == gz.read_bytes()
+
+
+def test_damaged_gzip_is_refused(small, tmp_path):
+    s, _ = small
+    gz = scenario.save(s, tmp_path / "blocks_3_6.json.gz")
+    cut = tmp_path / "cut.json.gz"
+    cut.write_bytes(gz.read_bytes()[: gz.stat().st_size // 2])
+    _refused(cut, match="not a valid gzip file")
+    plain = tmp_path / "plain.json.gz"
+    plain.write_text(scenario.dumps(s))
+    _refused(plain, match="not a valid gzip file")
+
+
 def _edit(path, tmp_path, fn, fix_checksum=True):
     raw = json.loads(path.read_text())
     fn(raw)

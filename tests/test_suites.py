@@ -18,7 +18,7 @@ from dgbench.scenario import format as scenario
 from dgbench.scenario.generate import build_suites
 from dgbench.scenario.objects import OBJECTS
 from dgbench.scenario.setups import CONVEYOR_TOP, MAIN_SETUPS, SETUPS, SUITE_SEED, generate_trial
-from dgbench.scenario.suites import load_setup, scenarios_dir, setup_path
+from dgbench.scenario.suites import load_setup, read_header, scenarios_dir, setup_path
 from dgbench.scenario.trajectory import Trajectory
 from dgbench.seeding import eval_seed
 from dgbench.sim.clearance import RobotClearance
@@ -143,11 +143,26 @@ def test_robot_starts_are_collision_free_whole_suite(suites, setup):
 @pytest.mark.parametrize("setup", ALL)
 def test_first_trials_regenerate_identically(setup):
     """Trial k depends only on its seed, so regenerating a few checks the whole recipe."""
-    lines = setup_path(setup).read_text().splitlines()[1:6]  # the first five trial lines
+    lines = scenario.read_text(setup_path(setup)).splitlines()[1:6]  # the first five trial lines
     check = RobotClearance()
     for k, line in enumerate(lines):
         t = generate_trial(SETUPS[setup], k, eval_seed(setup, SUITE_SEED, k), check)
         assert json.loads(line.rstrip(",")) == json.loads(json.dumps(scenario.trial_to_dict(t)))
+
+
+def test_frozen_suites_are_gzipped_and_headers_read_alone(tmp_path):
+    """The frozen files are .json.gz (small in git); a folder of plain .json files still loads."""
+    assert sorted(p.name for p in scenarios_dir().glob("*.json")) == []
+    for setup in ALL:
+        path = setup_path(setup)
+        assert path.name == f"{setup}.json.gz" and path.stat().st_size < 5_000_000
+    head = read_header("household")
+    assert head["checksum"] == load_setup("household").checksum and head["generator"]["n_trials"] == 2000
+    s = load_setup("household")
+    plain = tmp_path / "household.json"
+    plain.write_text(scenario.read_text(setup_path("household")))
+    assert setup_path("household", tmp_path) == plain
+    assert load_setup("household", tmp_path).checksum == s.checksum
 
 
 @pytest.mark.slow

@@ -58,7 +58,7 @@ def list_scenarios(directory: Path | None) -> None:
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), default=None, help="Output folder (default: the frozen suites).")
 @click.option("--trials", type=click.IntRange(min=1), default=None, help="Trials per setup (default: each setup's 2,000).")
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Worker processes (default: all cores).")
-@click.option("--check", is_flag=True, help="Regenerate in memory and compare byte for byte with the files; write nothing.")
+@click.option("--check", is_flag=True, help="Regenerate in memory and compare with the files (their decompressed text); write nothing.")
 def make_scenarios(setups, seed, out_dir, trials, workers, check) -> None:
     """Regenerates the frozen suites from their seeds, or writes a new suite elsewhere."""
     from ..scenario.generate import build_suites

@@ -179,11 +179,11 @@ def load_run(path: Path) -> Run:
 def _frozen_checksum(setup: str) -> str | None:
     """The first 12 hex digits of the frozen public suite's checksum, None for an unknown setup."""
     from ..scenario.setups import SETUPS
-    from ..scenario.suites import setup_path
+    from ..scenario.suites import read_header, setup_path
 
     if setup not in SETUPS or not setup_path(setup).exists():
         return None
-    return str(json.loads(setup_path(setup).read_text())["checksum"])[:12]
+    return str(read_header(setup)["checksum"])[:12]
 
 
 def _suite_text(setup: str, versions: list[str]) -> str:
@@ -199,11 +199,11 @@ def _suite_text(setup: str, versions: list[str]) -> str:
 def _suite_size(setup: str) -> int | None:
     """Trials in the frozen suite of `setup`, None when it is not one of dgbench's."""
     from ..scenario.setups import SETUPS
-    from ..scenario.suites import setup_path
+    from ..scenario.suites import read_header, setup_path
 
     if setup not in SETUPS or not setup_path(setup).exists():
         return None
-    return int(json.loads(setup_path(setup).read_text())["generator"]["n_trials"])
+    return int(read_header(setup)["generator"]["n_trials"])
 
 
 def _check_rows(table: pa.Table, path: Path, setup: str) -> None:

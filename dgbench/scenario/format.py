@@ -3,7 +3,9 @@
 A file is one JSON object: ``format_version``, ``setup``, ``generator`` (seed and parameters),
 ``checksum`` and ``trials``, one trial per line so that diffs stay readable. The checksum is the
 SHA-256 of the canonical serialisation of everything but itself; it names the suite in result
-files, so that scores never mix trials that differ.
+files, so that scores never mix trials that differ. A path ending in ``.gz`` holds the same text
+gzip-compressed (the frozen suites are kept so, to stay small in git); the checksum is of the
+content, so compressing a file does not change the suite it names.
 
 Validation is strict and its errors name the file, the trial and the field: a benchmark that
 silently runs on a damaged suite is worse than one that refuses.
@@ -11,9 +13,11 @@ silently runs on a damaged suite is worse than one that refuses.
 
 from __future__ import annotations
 
+import gzip
 import hashlib
 import json
 import math
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -137,13 +141,29 @@ def dumps(s: Scenario) -> str:
     return head_txt + ',"trials":[\n' + ",\n".join(lines) + "\n]}\n"
 
 
-def save(s: Scenario, path: Path) -> Path:
+def read_text(path: Path) -> str:
+    """A scenario file's text, decompressed when its name ends in ``.gz``."""
+    path = Path(path)
+    if path.suffix == ".gz":
+        return gzip.decompress(path.read_bytes()).decode()
+    return path.read_text()
+
+
+def write_text(path: Path, text: str) -> Path:
+    """Writes a scenario file atomically, gzip-compressed when its name ends in ``.gz``.
+
+    The gzip header carries no time or name (mtime 0), so equal text gives equal bytes."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(dumps(s))
+    tmp = path.with_name(path.name + ".tmp")
+    data = text.encode()
+    tmp.write_bytes(gzip.compress(data, compresslevel=9, mtime=0) if path.suffix == ".gz" else data)
     tmp.replace(path)
     return path
+
+
+def save(s: Scenario, path: Path) -> Path:
+    return write_text(path, dumps(s))
 
 
 # ---------------------------------------------------------------- loading and validation
@@ -166,9 +186,11 @@ def load(path: Path, *, ranges=None, known=None) -> Scenario:
     """
     path = Path(path)
     try:
-        raw = json.loads(path.read_text(), parse_constant=_no_constant)
+        raw = json.loads(read_text(path), parse_constant=_no_constant)
     except FileNotFoundError:
         raise ScenarioError(path, "no such file") from None
+    except (gzip.BadGzipFile, EOFError, zlib.error) as e:
+        raise ScenarioError(path, f"not a valid gzip file ({e or 'truncated'}); regenerate it with `dgbench make-scenarios`") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ScenarioError(path, f"not valid JSON ({e})") from None
     except _NotANumber as e:

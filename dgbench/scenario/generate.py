@@ -59,7 +59,7 @@ def build_suites(
     on_progress: Callable[[str, int], None] | None = None,
 ) -> list[SuiteOutcome]:
     """Generates the setups' suites; writes them to `out_dir`, or with `check_only` compares them
-    byte for byte with the files already there."""
+    with the files already there, text for text."""
     workers = workers or os.cpu_count() or 1
     counts = {s: SETUPS[s].n_trials if n_trials is None else n_trials for s in setups}
     jobs = [(s, suite_seed, a, min(a + CHUNK, counts[s])) for s in setups for a in range(0, counts[s], CHUNK)]
@@ -80,14 +80,11 @@ def build_suites(
 def _finish(setup: str, chunks: dict[int, list], suite_seed: int, out_dir: Path, check_only: bool) -> SuiteOutcome:
     trials = tuple(t for start in sorted(chunks) for t in chunks[start])
     s = Scenario(setup, SETUPS[setup].generator_record(suite_seed, len(trials)), trials).with_checksum()
-    path = Path(out_dir) / f"{setup}.json"
+    path = Path(out_dir) / f"{setup}.json.gz"
     text = scenario_format.dumps(s)
-    if check_only:
-        status = "missing" if not path.exists() else ("identical" if path.read_text() == text else "differs")
+    if check_only:  # the decompressed text is compared: gzip's bytes may differ between zlib builds
+        status = "missing" if not path.exists() else ("identical" if scenario_format.read_text(path) == text else "differs")
     else:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(text)
-        tmp.replace(path)
+        scenario_format.write_text(path, text)
         status = "written"
     return SuiteOutcome(setup, path, len(trials), s.checksum, status)

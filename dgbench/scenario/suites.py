@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
-from .format import Scenario, ScenarioError, load
+from .format import Scenario, ScenarioError, load, read_text
 from .setups import SETUPS
 
 
@@ -21,7 +22,17 @@ def scenarios_dir() -> Path:
 
 
 def setup_path(setup: str, directory: Path | None = None) -> Path:
-    return Path(directory or scenarios_dir()) / f"{setup}.json"
+    """`<setup>.json.gz`, the frozen suites' form; a folder holding only `<setup>.json` is read too."""
+    d = Path(directory or scenarios_dir())
+    plain = d / f"{setup}.json"
+    gz = d / f"{setup}.json.gz"
+    return plain if plain.exists() and not gz.exists() else gz
+
+
+def read_header(setup: str, directory: Path | None = None) -> dict:
+    """The file's header (setup, generator, checksum) without parsing its trials."""
+    text = read_text(setup_path(setup, directory))
+    return json.loads(text[: text.index(',"trials":[')] + "}")
 
 
 def load_file(path: Path) -> Scenario:
