@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-PAPER_EPISODES, PAPER_STD_EVERY = 150_000, 5_000
+from dgbench.agent.mc_record import PAPER_EPISODES, PAPER_STD_EVERY
 
 
 def main(argv=None) -> int:
