@@ -184,9 +184,16 @@ PY
     paths+=(":(exclude)results/training")
   fi
   git add -- "${paths[@]}" 2>/dev/null || true
+  # The message names what changed (results/<setup>, results/training/mc_l, docs, ...), so that
+  # the history tells a training checkpoint from a leaderboard run.
+  local what
+  what=$(git diff --cached --name-only -- "${paths[@]}" | awk -F/ '{
+      k = ($1 == "dgbench" || ($1 == "results" && ($2 == "training" || $2 == "tuning" || $2 == "sweeps"))) ? 3 : 2
+      s = $1; for (i = 2; i <= k && i < NF; i++) s = s "/" $i; print s }' | sort -u | paste -sd, - | sed 's/,/, /g')
+  [ "${#what}" -le 200 ] || what="${what:0:200}..."
   for _ in 1 2 3; do
     if git diff --cached --quiet -- "${paths[@]}" || \
-       git commit -q -m "Baselines at 0.3.0: outputs so far ($(date -u +%H:%M) UTC; benchmarks/campaign.sh)" -- "${paths[@]}"; then
+       git commit -q -m "Campaign outputs so far: $what ($(date -u +%H:%M) UTC; benchmarks/campaign.sh)" -- "${paths[@]}"; then
       if [ "$training" = 1 ]; then echo "$now" > "$stamp.tmp" && mv "$stamp.tmp" "$stamp"; fi  # once committed
       return 0
     fi
