@@ -28,6 +28,8 @@
 #   export      each variant's checkpoint, slim, to dgbench/data/mc/<variant>.zip (what the agents load)
 #   mc_table    mc_tl, mc_t, mc_l (or MC_AGENTS) x 4 setups x 2,000 trials (needs export, from a worktree made after it,
 #               so that the agents load the shipped checkpoints by default and their names carry no path)
+#   (benchmarks/ship_and_eval.sh VARIANT EPISODES chains the last three for one variant: it waits for
+#   its training, commits it, exports from a fresh worktree, then evaluates from another.)
 set -euo pipefail
 MAIN=${MAIN:?set MAIN to the main checkout (outputs go there)}
 W=${WORKERS:-2}
