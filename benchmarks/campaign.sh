@@ -104,9 +104,10 @@ step_fig5() {
 }
 STD_EVERY=${STD_EVERY:-500}
 MC_EPISODES=${MC_EPISODES:-$((30 * STD_EVERY))}  # the paper's 150,000 at its 5,000, in proportion
+SEED=${SEED:-0}  # SEED=1 ...: another seed of the same training, beside seed_0
 train_variant() {
-  dg train mc --variant "$1" --episodes "$MC_EPISODES" --workers "$W" --std-every "$STD_EVERY" \
-    --out "$MAIN/results/training/mc_$1/seed_0"
+  dg train mc --variant "$1" --episodes "$MC_EPISODES" --workers "$W" --std-every "$STD_EVERY" --seed "$SEED" \
+    --out "$MAIN/results/training/mc_$1/seed_$SEED"
 }
 step_train_tl() { train_variant tl; }
 step_train_t() { train_variant t; }
