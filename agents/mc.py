@@ -7,8 +7,10 @@ module loads ``actor.pt`` into the agent API's `dgbench.agent.actor.Actor`, the 
 training's policy is built from (the tests check both give the same means). The action is deterministic: the policy mean, clipped to the action space; the
 uncontrolled parameter of MC(T)/MC(L) is the fixed value it was trained with. CPU only.
 
-Default checkpoint: the package's ``data/mc/<variant>.zip``; none is shipped yet, so without
-``--param checkpoint=PATH`` the agent refuses to start, naming the file and the command.
+Default checkpoint: the package's ``data/mc/<variant>.zip`` (shipped for all three variants;
+`dgbench list-agents` shows each one's record); ``--param checkpoint=PATH`` loads another, e.g. a
+training run's ``checkpoint.zip``. A missing default file makes the agent refuse to start,
+naming the file and the command that trains one.
 """
 
 from __future__ import annotations
