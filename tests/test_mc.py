@@ -206,6 +206,24 @@ def test_curve_over_seed_folders(tmp_path):
     assert plot_curve(tmp_path) == tmp_path / "training_curve.png" and (tmp_path / "training_curve.png").stat().st_size > 0
 
 
+def test_seed_curves_run_to_the_longest_seed(tmp_path):
+    """A seed that has just started does not cut the finished ones: the mean runs out to the longest
+    log, over the seeds that reached each episode, and the spread only where two or more did."""
+    from dgbench.learning.mc_train import _write_log, seed_curves, seeds_text
+
+    for seed, n, won in ((0, 30, True), (1, 10, False)):
+        (tmp_path / f"seed_{seed}").mkdir()
+        rows = [{"episode": i, "outcome": "success" if won else "collision", "success": won, "steps": 5,
+                 "wall_time": float(i), "std": 1.0 - 0.01 * i} for i in range(n)]
+        _write_log(rows, tmp_path / f"seed_{seed}" / "episodes.parquet")
+    mean, sd, stds, lengths = seed_curves(tmp_path)
+    assert lengths == [30, 10] and len(mean) == len(stds) == 30
+    assert mean[:10] == pytest.approx(0.5) and sd[:10] == pytest.approx(0.5)
+    assert mean[10:] == pytest.approx(1.0) and np.isnan(sd[10:]).all()
+    assert stds[-1] == pytest.approx(0.71)
+    assert seeds_text(lengths) == "30 and 10" and seeds_text([7500, 7500]) == "7,500"
+
+
 def test_train_curves_tables_the_cost_and_draws_every_variant(tiny_run, tmp_path):
     from click.testing import CliRunner
 
@@ -216,6 +234,7 @@ def test_train_curves_tables_the_cost_and_draws_every_variant(tiny_run, tmp_path
     (row,) = summarize(out.parents[1])
     assert row["agent"] == "mc_tl" and row["seeds"] == 1 and row["episodes"] == second.episodes
     assert row["steps"] == second.steps and row["core_hours"] > 0 and row["core_hours_counted_from"] == 0
+    assert row["per_seed"] == [(out.name, second.episodes, row["running_success"])]
     r = CliRunner().invoke(main, ["train", "curves", "--training", str(out.parents[1]), "--figure", str(tmp_path / "c.png")])
     assert r.exit_code == 0, r.output
     assert "mc_tl" in r.output and (tmp_path / "c.png").stat().st_size > 0

@@ -155,9 +155,12 @@ def train_curves(training_dir, figure) -> None:
     for r in rows:
         core = f"{r['core_hours']:.2f}" + (f" (from ep. {r['core_hours_counted_from']:,})" if r["core_hours_counted_from"] else "")
         every = r["std_every"] if isinstance(r["std_every"], list) else f"{r['std_every']:,} ({r['compression']:g}x compressed)"
-        table.add_row(r["agent"], str(r["seeds"]), f"{r['episodes']:,}", f"{r['steps']:,}", str(every),
-                      ", ".join(f"{k} {v:g} s" for k, v in r["fixed"].items()) or "-",
-                      f"{r['running_success']:.3f}" if r["running_success"] is not None else "-",
+        episodes, success = f"{r['episodes']:,}", f"{r['running_success']:.3f}" if r["running_success"] is not None else "-"
+        if r["seeds"] > 1:  # seeds may stand at different points: each one's count and rate
+            episodes += " (" + " + ".join(f"{n:,}" for _, n, _ in r["per_seed"]) + ")"
+            success += " (" + ", ".join("-" if s is None else f"{s:.3f}" for _, _, s in r["per_seed"]) + ")"
+        table.add_row(r["agent"], str(r["seeds"]), episodes, f"{r['steps']:,}", str(every),
+                      ", ".join(f"{k} {v:g} s" for k, v in r["fixed"].items()) or "-", success,
                       f"{r['wall_hours']:.2f}", core)
     console.print(table)
     console.print(f"the paper's schedule: std from 1 down by 0.05 every 5,000 episodes, {PAPER_EPISODES:,} episodes a seed")

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..agent.mc_record import PAPER_EPISODES, PAPER_STD_EVERY, VARIANTS
-from .mc_train import RUNNING, read_meta, seed_curves
+from .mc_train import RUNNING, read_meta, seed_curves, seeds_text
 
 __all__ = ["PAPER_EPISODES", "plot_curves", "summarize", "variant_dirs"]
 MIN_WINDOW = 50  # the running rate over fewer episodes is noise; the curves start after it
@@ -29,7 +29,7 @@ def variant_dirs(training_dir: str | os.PathLike) -> dict[str, Path]:
 
 def summarize(training_dir: str | os.PathLike) -> list[dict]:
     """Per variant: seeds, episodes and steps (summed over seeds), the schedule, the running success at the
-    end (mean over seeds), the wall hours of rollouts and updates, and the core-hours counted by the records.
+    end (mean over seeds; ``per_seed`` has each seed's episodes and final rate), the wall hours of rollouts and updates, and the core-hours counted by the records.
 
     ``core_hours`` covers each record from its ``cpu_seconds_from_episode`` on; ``core_hours_counted_from``
     is the largest such episode over the seeds (0: all of training was counted)."""
@@ -48,6 +48,7 @@ def summarize(training_dir: str | os.PathLike) -> list[dict]:
             "compression": PAPER_STD_EVERY / every[0] if len(every) == 1 else None,
             "fixed": metas[0].get("fixed", {}),
             "running_success": float(np.mean(finals)) if finals else None,
+            "per_seed": [(s.name, int(m["episodes"]), m.get("running_success")) for s, m in zip(seeds, metas)],
             "wall_hours": sum(m.get("rollout_seconds", 0.0) + m.get("update_seconds", 0.0) for m in metas) / 3600,
             "core_hours": sum(m.get("cpu_seconds") or 0.0 for m in metas) / 3600,
             "core_hours_counted_from": max(int(m.get("cpu_seconds_from_episode", 0)) for m in metas),
@@ -72,12 +73,13 @@ def plot_curves(training_dir: str | os.PathLike, out: str | os.PathLike) -> Path
         curves = seed_curves(folder)
         if curves is None:
             continue
-        mean, sd, stds, seeds = curves
+        mean, sd, stds, lengths = curves
+        seeds = len(lengths)
         setups.update(read_meta(c)["setup"] for c in folder.glob("seed_*/checkpoint.zip"))
         x = np.arange(1, len(mean) + 1)
         shown = x > MIN_WINDOW
         line, = top.plot(x[shown], mean[shown], lw=1.2,
-                         label=f"mc_{variant} ({seeds} seed{'s' if seeds > 1 else ''}, {len(mean):,} episodes)")
+                         label=f"mc_{variant} ({seeds} seed{'s' if seeds > 1 else ''}, {seeds_text(lengths)} episodes)")
         if seeds > 1:
             top.fill_between(x[shown], (mean - sd)[shown], (mean + sd)[shown], color=line.get_color(), alpha=0.25)
         bottom.plot(x, stds, color=line.get_color(), lw=1)

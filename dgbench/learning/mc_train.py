@@ -458,16 +458,33 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
                        float(success.mean()) if len(success) else float("nan"))
 
 
-def seed_curves(variant_dir: Path) -> tuple[np.ndarray, np.ndarray, list[float], int] | None:
-    """A variant's running success over its seed folders, cut to the shortest log: the mean and std over
-    seeds, the first seed's std schedule (the same for every seed), and the seed count; None if none has an episode."""
+def seed_curves(variant_dir: Path) -> tuple[np.ndarray, np.ndarray, list[float], list[int]] | None:
+    """A variant's running success over its seed folders, out to the longest log: at each episode the mean
+    over the seeds that reached it and their std (NaN where fewer than two did), the longest log's std
+    schedule (the same for every seed), and each seed's episode count; None if none has an episode.
+
+    Not cut to the shortest log: a seed that has just started would hide the finished ones."""
     logs = [read_log(p) for p in sorted(Path(variant_dir).glob("seed_*/episodes.parquet"))]
     logs = [log for log in logs if log]
     if not logs:
         return None
-    n = min(len(log) for log in logs)
-    stack = np.stack([_running(np.asarray([r["success"] for r in log[:n]], np.float64)) for log in logs])
-    return stack.mean(0), stack.std(0), [r["std"] for r in logs[0][:n]], len(logs)
+    lengths = [len(log) for log in logs]
+    stack = np.full((len(logs), max(lengths)), np.nan)
+    for row, log in zip(stack, logs):
+        row[: len(log)] = _running(np.asarray([r["success"] for r in log], np.float64))
+    reached = np.isfinite(stack).sum(0)
+    mean = np.nansum(stack, 0) / reached
+    sd = np.sqrt(np.nansum((stack - mean) ** 2, 0) / reached)
+    sd[reached < 2] = np.nan
+    longest = logs[int(np.argmax(lengths))]
+    return mean, sd, [r["std"] for r in longest], lengths
+
+
+def seeds_text(lengths: list[int]) -> str:
+    """'7,500' for one seed or seeds of equal length, '7,500 and 95' for seeds at different points."""
+    if len(set(lengths)) == 1:
+        return f"{lengths[0]:,}"
+    return ", ".join(f"{n:,}" for n in lengths[:-1]) + f" and {lengths[-1]:,}"
 
 
 def plot_curve(variant_dir: Path) -> Path | None:
@@ -480,10 +497,11 @@ def plot_curve(variant_dir: Path) -> Path | None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    mean, sd, stds, seeds = curves
+    mean, sd, stds, lengths = curves
+    seeds = len(lengths)
     x = np.arange(1, len(mean) + 1)
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.plot(x, mean, label=f"mean of {seeds} seed(s)")
+    ax.plot(x, mean, label=f"mean of {seeds} seed(s)" + (f" ({seeds_text(lengths)} episodes)" if seeds > 1 else ""))
     if seeds > 1:
         ax.fill_between(x, mean - sd, mean + sd, alpha=0.3, label="±1 std over seeds")
     ax.set(xlabel="episode", ylabel=f"success rate (past {RUNNING:,} episodes)", ylim=(0, 1), title=variant_dir.name)
