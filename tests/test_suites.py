@@ -156,9 +156,9 @@ def test_frozen_suites_are_gzipped_and_headers_read_alone(tmp_path):
     for setup in ALL:
         path = setup_path(setup)
         assert path.name == f"{setup}.json.gz" and path.stat().st_size < 5_000_000
-    head = read_header("household")
-    assert head["checksum"] == load_setup("household").checksum and head["generator"]["n_trials"] == 2000
     s = load_setup("household")
+    head = read_header("household")
+    assert head["checksum"] == s.checksum and head["generator"]["n_trials"] == 2000
     plain = tmp_path / "household.json"
     plain.write_text(scenario.read_text(setup_path("household")))
     assert setup_path("household", tmp_path) == plain

@@ -176,14 +176,20 @@ def load_run(path: Path) -> Run:
     return Run(path, setup, agent, version, clock, table, meta)
 
 
-def _frozen_checksum(setup: str) -> str | None:
-    """The first 12 hex digits of the frozen public suite's checksum, None for an unknown setup."""
+def _frozen_header(setup: str) -> dict | None:
+    """The header of the frozen public suite of `setup`, None when it is not one of dgbench's."""
     from ..scenario.setups import SETUPS
     from ..scenario.suites import read_header, setup_path
 
     if setup not in SETUPS or not setup_path(setup).exists():
         return None
-    return str(read_header(setup)["checksum"])[:12]
+    return read_header(setup)
+
+
+def _frozen_checksum(setup: str) -> str | None:
+    """The first 12 hex digits of the frozen public suite's checksum, None for an unknown setup."""
+    head = _frozen_header(setup)
+    return None if head is None else str(head["checksum"])[:12]
 
 
 def _suite_text(setup: str, versions: list[str]) -> str:
@@ -198,12 +204,8 @@ def _suite_text(setup: str, versions: list[str]) -> str:
 
 def _suite_size(setup: str) -> int | None:
     """Trials in the frozen suite of `setup`, None when it is not one of dgbench's."""
-    from ..scenario.setups import SETUPS
-    from ..scenario.suites import read_header, setup_path
-
-    if setup not in SETUPS or not setup_path(setup).exists():
-        return None
-    return int(read_header(setup)["generator"]["n_trials"])
+    head = _frozen_header(setup)
+    return None if head is None else int(head["generator"]["n_trials"])
 
 
 def _check_rows(table: pa.Table, path: Path, setup: str) -> None:

@@ -138,7 +138,16 @@ def dumps(s: Scenario) -> str:
     }
     lines = [_dumps(trial_to_dict(t)) for t in s.trials]
     head_txt = _dumps(head)[:-1]  # reopen the object to append the trial list
-    return head_txt + ',"trials":[\n' + ",\n".join(lines) + "\n]}\n"
+    return head_txt + _TRIALS + "\n" + ",\n".join(lines) + "\n]}\n"
+
+
+_TRIALS = ',"trials":['  # where `dumps` puts the trial list, after the header
+
+
+def read_header(path: Path) -> dict:
+    """A file's header (format version, setup, generator, checksum), its trials left unparsed."""
+    text = read_text(path)
+    return json.loads(text[: text.index(_TRIALS)] + "}")
 
 
 def read_text(path: Path) -> str:

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
-from .format import Scenario, ScenarioError, load, read_text
+from .format import Scenario, ScenarioError, load
+from .format import read_header as format_header
 from .setups import SETUPS
 
 
@@ -30,9 +30,8 @@ def setup_path(setup: str, directory: Path | None = None) -> Path:
 
 
 def read_header(setup: str, directory: Path | None = None) -> dict:
-    """The file's header (setup, generator, checksum) without parsing its trials."""
-    text = read_text(setup_path(setup, directory))
-    return json.loads(text[: text.index(',"trials":[')] + "}")
+    """The setup's file header (setup, generator, checksum) without parsing its trials."""
+    return format_header(setup_path(setup, directory))
 
 
 def load_file(path: Path) -> Scenario:
