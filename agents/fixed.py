@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from dgbench.agent import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE, Agent, MetaParams, Observation
+from dgbench.api import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE, Agent, MetaParams, Observation
 
 
 def _in_range(name: str, value: float, bounds: tuple[float, float]) -> float:

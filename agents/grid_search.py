@@ -20,7 +20,7 @@ after re-tuning, move the old ``results/<setup>/grid_search.*`` away before runn
 
 from __future__ import annotations
 
-from dgbench.agent import Agent, MetaParams, Observation, tuned_pair
+from dgbench.api import Agent, MetaParams, Observation, tuned_pair
 
 
 class GridSearchAgent(Agent):
@@ -38,7 +38,7 @@ class GridSearchAgent(Agent):
 
     @classmethod
     def reads(cls) -> str:
-        from dgbench.agent.tuned import TunedFileError, default_path, read
+        from dgbench.api.tuned import TunedFileError, default_path, read
 
         path = default_path(cls.method)
         try:

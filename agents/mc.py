@@ -3,7 +3,7 @@
 A checkpoint is the file `dgbench train mc` writes (``checkpoint.zip``: stable-baselines3's
 zip with a ``dgbench_mc.json`` record of the variant and the fixed value, and the actor alone
 as a plain state dict, ``actor.pt``). Agents import only the agent API, numpy and torch: this
-module loads ``actor.pt`` into the agent API's `dgbench.agent.actor.Actor`, the network the
+module loads ``actor.pt`` into the agent API's `dgbench.api.actor.Actor`, the network the
 training's policy is built from (the tests check both give the same means). The action is deterministic: the policy mean, clipped to the action space; the
 uncontrolled parameter of MC(T)/MC(L) is the fixed value it was trained with. CPU only.
 
@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dgbench.agent import ACTION_HIGH, ACTION_LOW, Agent, MetaParams, Observation
-from dgbench.agent.mc_record import RECORD_NAME, shipped_path
+from dgbench.api import ACTION_HIGH, ACTION_LOW, Agent, MetaParams, Observation
+from dgbench.api.mc_record import RECORD_NAME, shipped_path
 
 NAMES = ("look_ahead", "time_budget")
 
@@ -49,7 +49,7 @@ def load_actor(path: str | Path, variant: str) -> tuple[object, dict]:
         raise ValueError(f"mc_{variant}: no checkpoint at {path}. Train one with "
                          f"`dgbench train mc --variant {variant} --episodes N`, then pass "
                          f"--param checkpoint=results/training/mc_{variant}/seed_0/checkpoint.zip")
-    from dgbench.agent.actor import ACTOR_FILE, Actor
+    from dgbench.api.actor import ACTOR_FILE, Actor
 
     try:
         with zipfile.ZipFile(path) as z:

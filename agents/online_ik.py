@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 
-from dgbench.agent import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE, Agent, MetaParams, Observation, Tools, tuned_pair
+from dgbench.api import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE, Agent, MetaParams, Observation, Tools, tuned_pair
 
 
 def segment_centres(segments: int) -> tuple[float, ...]:

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 
-from dgbench.agent import TIME_BUDGET_RANGE, Agent, MetaParams, Observation, PlanOutcome, Tools
+from dgbench.api import TIME_BUDGET_RANGE, Agent, MetaParams, Observation, PlanOutcome, Tools
 from dgbench_agents.online_ik import grid_time_budget, ik_candidates, segment_centres
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dgbench.agent import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE, Agent, EpisodeInfo, MetaParams, Observation
+from dgbench.api import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE, Agent, EpisodeInfo, MetaParams, Observation
 
 
 class RandomAgent(Agent):

@@ -10,7 +10,7 @@ on planning problems taken from real episodes.
 1. Collect. Episodes of ``fixed`` (look_ahead=2, time_budget=1) on the first ``--trials``
    trials of each setup (default blocks_3_6 and cluttered_household), each in a child forked
    and seeded like the runner's (``seed_ompl`` first), record the arguments of every
-   ``dgbench.pipeline.tools.plan_charged`` call (start, goal, the planning scene's perceived
+   ``dgbench.pipeline.metered_tools.plan_charged`` call (start, goal, the planning scene's perceived
    inflated obstacles) by a monkeypatch inside the child; up to ``--per-trial`` of them, evenly
    spaced over the episode's calls, are kept. Calls whose start was invalid in the episode are
    counted and dropped. The problems go to ``results/bench/plan_calibration_problems.npz``
@@ -76,7 +76,8 @@ def _forked(fn, *args):
 
 def _episode_problems(setup: str, trial, agent, label: str, grasps, prebuilt, per_trial: int) -> dict:
     """In a forked child: one episode, recording plan_charged's arguments."""
-    from dgbench.pipeline import episode, tools
+    from dgbench.pipeline import episode
+    from dgbench.pipeline import metered_tools as tools
     from dgbench.pipeline.motion_planner import seed_ompl
     from dgbench.seeding import derive_seed
 

@@ -32,7 +32,7 @@ AGENTS_FILE = HERE / "sandbox_cost_agents.py"
 
 
 def per_decision(n: int) -> dict:
-    from dgbench.agent import EpisodeInfo, IterationState, NullTools, Observation
+    from dgbench.api import EpisodeInfo, IterationState, NullTools, Observation
     from dgbench.isolation.host import AgentProcess
     from dgbench.plugins import prepare_agent
 

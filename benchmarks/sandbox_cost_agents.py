@@ -1,6 +1,6 @@
 """Stub agents for benchmarks/sandbox_cost.py: one that only acts, one that calls a tool ten times."""
 
-from dgbench.agent import Agent, MetaParams
+from dgbench.api import Agent, MetaParams
 
 
 class JustActs(Agent):

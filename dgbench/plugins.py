@@ -30,9 +30,9 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from .agent.base import Agent
-from .agent.errors import AgentError
-from .agent.label import agent_label
+from .api.base import Agent
+from .api.errors import AgentError
+from .api.label import agent_label
 
 GROUP = "dgbench.agents"
 FILE_FORM = "path/to/file.py:ClassName"
@@ -309,7 +309,7 @@ class AgentSpec:
 
     @property
     def label(self) -> str:
-        """The results file name (see `dgbench.agent.label`)."""
+        """The results file name (see `dgbench.api.label`)."""
         return agent_label(self.name, dict(self.params))
 
     def build(self) -> Agent:

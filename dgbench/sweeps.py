@@ -118,7 +118,7 @@ def others_on_first(results_dir: str | Path, setup: str, trials: int) -> pa.Tabl
 
 def tuned_centre() -> tuple[float, float]:
     """The grid search's tuned pair (dgbench/data/tuned/grid_search.json)."""
-    from .agent.tuned import default_path, read
+    from .api.tuned import default_path, read
 
     t = read(default_path("grid_search"), "grid_search")
     return t.look_ahead, t.time_budget

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dgbench.agent import Agent, MetaParams, Observation
+from dgbench.api import Agent, MetaParams, Observation
 
 
 class SlowDownNearObstacles(Agent):

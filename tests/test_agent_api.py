@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 import tomllib
 
-import dgbench.agent.observation as observation_module
-from dgbench.agent import (
+import dgbench.api.observation as observation_module
+from dgbench.api import (
     FLAT_DIM,
     HISTORY,
     OBS_DIM,
@@ -141,7 +141,7 @@ def test_null_tools_refuse_clearly():
 
 def test_api_imports_nothing_of_the_simulator():
     code = (
-        "import sys, dgbench.agent, dgbench_agents.random_agent, dgbench_agents.fixed\n"
+        "import sys, dgbench.api, dgbench_agents.random_agent, dgbench_agents.fixed\n"
         "bad = [m for m in sys.modules if m.split('.')[0] == 'pybullet' or m.startswith(('dgbench.sim', 'dgbench.pipeline', 'dgbench.collision'))]\n"
         "assert not bad, bad\n"
     )
@@ -302,7 +302,7 @@ def test_bad_params_give_clear_errors(builtins):
 
 def test_param_conversion(tmp_path):
     (tmp_path / "typed.py").write_text(
-        "from dgbench.agent import Agent\n"
+        "from dgbench.api import Agent\n"
         "class Typed(Agent):\n"
         "    name = 'typed'\n"
         "    def __init__(self, n: int = 1, flag: bool = False, label: str = 'a', x: float | None = None, guess=0.5, **rest):\n"

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from dgbench import __version__
-from dgbench.agent import AgentError, GraspIK, IterationState, MetaParams, Observation, PlanOutcome, Tools
-from dgbench.agent import tuned as tf
+from dgbench.api import AgentError, GraspIK, IterationState, MetaParams, Observation, PlanOutcome, Tools
+from dgbench.api import tuned as tf
 from dgbench.plugins import make_agent
 from dgbench_agents.online_ik import OnlineIKAgent, segment_centres
 from dgbench_agents.online_reachability import OnlineReachabilityAgent, reachability

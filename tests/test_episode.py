@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from dgbench.agent import Agent, MetaParams
+from dgbench.api import Agent, MetaParams
 from dgbench.pipeline.clock import COST_MODEL, CostModel
 from dgbench.pipeline.episode import EpisodeConfig, run_episode
 from dgbench.scenario.format import Trial

@@ -10,7 +10,7 @@ pytest.importorskip("stable_baselines3")
 import gymnasium as gym  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
 
-from dgbench.agent import ACTION_HIGH, ACTION_LOW, FLAT_DIM, IterationState, MetaParams, Observation  # noqa: E402
+from dgbench.api import ACTION_HIGH, ACTION_LOW, FLAT_DIM, IterationState, MetaParams, Observation  # noqa: E402
 from dgbench.learning.mc_train import (  # noqa: E402
     TrainConfig,
     TrainingError,
@@ -93,8 +93,8 @@ def test_the_policy_starts_at_the_mean_it_is_given_and_refuses_one_outside_the_b
 
 
 def test_the_tuned_start_takes_the_variants_controlled_values_of_the_grid_pair(monkeypatch, tmp_path):
-    import dgbench.agent.tuned as tuned
-    from dgbench.agent.tuned import read
+    import dgbench.api.tuned as tuned
+    from dgbench.api.tuned import read
 
     pair = read(tuned.default_path("grid_search"), "grid_search")
     assert resolve_mean_init("tl", "tuned") == [pair.look_ahead, pair.time_budget]
@@ -155,7 +155,7 @@ def test_variant_wrapper_maps_actions(variant, given, expected):
 
 
 def test_fixed_value_needs_an_option_or_the_tuned_file(monkeypatch, tmp_path):
-    import dgbench.agent.tuned as tuned
+    import dgbench.api.tuned as tuned
 
     monkeypatch.setattr(tuned, "default_path", lambda method: tmp_path / "grid_search.json")
     assert resolve_fixed("tl") == {}
@@ -291,7 +291,7 @@ def test_the_record_says_how_it_was_trained_and_the_leaderboard_names_it(tiny_ru
     LEADERBOARD.md's lines name a shipped checkpoint with its schedule beside the paper's, and
     say which are not shipped."""
     from dgbench import __version__
-    from dgbench.agent.mc_record import leaderboard_lines
+    from dgbench.api.mc_record import leaderboard_lines
     from dgbench.learning.mc_train import export_actor
 
     out, _, second = tiny_run
@@ -311,14 +311,14 @@ def test_the_record_says_how_it_was_trained_and_the_leaderboard_names_it(tiny_ru
     assert f"{meta['episodes']:,} episodes on `blocks_3_6`" in tl and f"benchmark `{meta['benchmark_version']}`" in tl and "every 5,000 episodes (the paper's)" in tl and meta["command"] in tl
     look, budget = meta["mean_init"]
     assert f"started at the grid search's tuned pair (T_L {look:g} s, T_T {budget:g} s)" in tl and " core-hours; " in tl
-    from dgbench.agent.mc_record import start_text
+    from dgbench.api.mc_record import start_text
 
     assert start_text({"init_mean": "tuned", "mean_init": [1.0], "controls": ["time_budget"], "fixed": {"look_ahead": 2.0}}) == (
         "T_L fixed at 2 s; started at the grid search's tuned value (T_T 1 s)")
     (tmp_path / "bad.zip").write_text("not a zip")
     assert "not a dgbench meta-controller checkpoint" in leaderboard_lines({"l": tmp_path / "bad.zip"})[-1]
     meta["std_every"] = 500
-    from dgbench.agent.mc_record import schedule_text
+    from dgbench.api.mc_record import schedule_text
 
     assert schedule_text(meta) == ("std from 1 down by 0.05 every 500 episodes "
                                    "(compressed 10x against the paper's 5,000 and 150,000 episodes)")
@@ -333,7 +333,7 @@ def test_agent_without_checkpoint_says_how_to_make_one(tmp_path, monkeypatch):
 
 
 def test_the_shipped_mc_tl_acts_out_of_the_box():
-    from dgbench.agent.mc_record import read_record, shipped_path
+    from dgbench.api.mc_record import read_record, shipped_path
     from dgbench_agents.mc import MCTLAgent
 
     record = read_record(shipped_path("tl"))
@@ -345,7 +345,7 @@ def test_the_shipped_mc_tl_acts_out_of_the_box():
 def test_cli_train_mc_needs_a_fixed_value(monkeypatch, tmp_path):
     from click.testing import CliRunner
 
-    import dgbench.agent.tuned as tuned
+    import dgbench.api.tuned as tuned
     from dgbench.cli import main
 
     monkeypatch.setattr(tuned, "default_path", lambda method: tmp_path / "grid_search.json")
@@ -389,7 +389,7 @@ def test_core_seconds_count_the_workers_and_a_record_without_them_counts_from_it
 
 
 def test_resume_keeps_the_checkpoints_fixed_value(monkeypatch, tmp_path):
-    import dgbench.agent.tuned as tuned
+    import dgbench.api.tuned as tuned
 
     monkeypatch.setattr(tuned, "default_path", lambda method: tmp_path / "grid_search.json")  # no tuned file
     out = tmp_path / "mc_l" / "seed_0"

@@ -8,9 +8,9 @@ import pytest
 from PIL import Image
 
 from dgbench.plugins import prepare_agent
-from dgbench.replay import ReplayOptions, replay
 from dgbench.results.store import ResultsError
 from dgbench.runner import LocalPool, RunSpec, run
+from dgbench.video import ReplayOptions, replay
 
 SETUP = "blocks_3_6"
 

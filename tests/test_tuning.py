@@ -9,8 +9,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from dgbench import __version__
-from dgbench.agent import AgentError, MetaParams
-from dgbench.agent import tuned as tf
+from dgbench.api import AgentError, MetaParams
+from dgbench.api import tuned as tf
 from dgbench.plugins import make_agent, prepare_agent
 from dgbench.scenario.format import Scenario, save
 from dgbench.scenario.suites import load_setup

@@ -1,63 +1,21 @@
-"""The agents API: everything an agent (built-in or plugin) may import, and nothing of the simulator.
+"""The agent API's name up to 0.3: ``dgbench.agent`` is now `dgbench.api`.
 
-An agent is a class with ``reset(info: EpisodeInfo)`` and ``act(obs: Observation) -> MetaParams``
-(subclass `Agent`), registered under the entry-point group ``dgbench.agents`` or loaded from
-``path/to/file.py:ClassName`` (the host's side of that, finding and building agents, is
-`dgbench.plugins`). It sees the paper's state for the last 5 iterations
-(`Observation`, layout in `dgbench.agent.observation`) and may call metered `Tools`
-(``obs.tools``), every call charged to the episode clock.
+Kept for one release so that plugins written against 0.3 still import (``from dgbench.agent
+import Agent`` and its submodules, e.g. ``dgbench.agent.observation``); they are the very same
+modules, so classes and isinstance checks agree. New code imports `dgbench.api`.
 """
 
-from .base import Agent
-from .episode import EpisodeInfo, GraspSearch
-from .errors import AgentError
-from .label import agent_label
-from .observation import (
-    FLAT_DIM,
-    HISTORY,
-    MAX_OBSTACLES,
-    OBS_DIM,
-    OBS_LAYOUT,
-    OBS_SHAPE,
-    OBSTACLE_DIM,
-    IterationState,
-    Observation,
-    pad_obstacles,
-)
-from .params import ACTION_HIGH, ACTION_LOW, LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE, MetaParams, sanitize
-from .tools import GraspIK, NullTools, PlanOutcome, Tools, ToolsUnavailable, check_pose, check_seconds
-from .tuned import Tuned, TunedFileError, tuned_pair
+import importlib
+import sys
+import warnings
 
-__all__ = [
-    "ACTION_HIGH",
-    "ACTION_LOW",
-    "FLAT_DIM",
-    "HISTORY",
-    "LOOK_AHEAD_RANGE",
-    "MAX_OBSTACLES",
-    "OBS_DIM",
-    "OBS_LAYOUT",
-    "OBS_SHAPE",
-    "OBSTACLE_DIM",
-    "TIME_BUDGET_RANGE",
-    "Agent",
-    "AgentError",
-    "EpisodeInfo",
-    "GraspIK",
-    "GraspSearch",
-    "IterationState",
-    "MetaParams",
-    "NullTools",
-    "Observation",
-    "PlanOutcome",
-    "Tools",
-    "ToolsUnavailable",
-    "Tuned",
-    "TunedFileError",
-    "agent_label",
-    "check_pose",
-    "check_seconds",
-    "pad_obstacles",
-    "sanitize",
-    "tuned_pair",
-]
+from dgbench.api import *  # noqa: F403
+from dgbench.api import __all__  # noqa: F401
+
+warnings.warn("dgbench.agent is now dgbench.api; the old name goes in the next release", DeprecationWarning, stacklevel=2)
+
+# The old submodule names, bound to the new modules (episode was renamed episode_info).
+for _old, _new in {"base": "base", "episode": "episode_info", "errors": "errors", "label": "label",
+                   "observation": "observation", "params": "params", "tools": "tools", "tuned": "tuned"}.items():
+    sys.modules[f"{__name__}.{_old}"] = importlib.import_module(f"dgbench.api.{_new}")
+del _old, _new

@@ -40,8 +40,8 @@ def score(results_dir, against, exclude_mismatched, leaderboard, plot) -> None:
     except ResultsError as e:
         _fail(str(e))
     render_scores(console, s)
-    from ..agent.mc_record import leaderboard_lines as mc_lines
-    from ..agent.tuned import leaderboard_lines
+    from ..api.mc_record import leaderboard_lines as mc_lines
+    from ..api.tuned import leaderboard_lines
 
     pairs = None
     if against:
@@ -168,9 +168,9 @@ def replay(run, trial_id, out, size, every, stills) -> None:
 
     E.g. dgbench replay results/cluttered_household/grid_search.parquet --trial 3 --out episode.gif
     """
-    from ..replay import ReplayOptions
-    from ..replay import replay as replay_trial
     from ..results.store import ResultsError
+    from ..video import ReplayOptions
+    from ..video import replay as replay_trial
 
     try:
         options = ReplayOptions(size[0], size[1], every, stills=stills)
@@ -191,6 +191,6 @@ def replay(run, trial_id, out, size, every, stills) -> None:
     console.print(f"wrote {result.path} ({result.frames} frames, {result.path.stat().st_size / 1e6:.2f} MB, "
                   f"{time.perf_counter() - t0:.0f} s)")
     if stills:
-        from ..replay import stills_path
+        from ..video import stills_path
 
         console.print(f"wrote {stills_path(result.path)} ({stills} frames side by side)")

@@ -68,7 +68,7 @@ def list_agents_cmd() -> None:
     """Every registered agent (built-ins and installed plugins), with where it comes from."""
     from rich.markup import escape
 
-    from ..agent import AgentError
+    from ..api import AgentError
     from ..isolation.host import list_isolated
     from ..isolation.wire import WireError
 
@@ -149,7 +149,7 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
         agent_process, decision_timeout, agent_memory, agent_allowance, executor, address) -> None:
     """Runs an agent on a setup's frozen trials; resumes where a previous run stopped."""
 
-    from ..agent import AgentError
+    from ..api import AgentError
     from ..isolation.host import prepare
     from ..isolation.wire import WireError
     from ..plugins import parse_param_args, prepare_agent

@@ -93,7 +93,7 @@ def sweep_obstacles(agents, trials, workers, out_dir, figure, plot_only) -> None
 @_sweep_plot_only
 def sweep_fig5(setup, centre, trials, workers, out_dir, figure, others_dir, plot_only) -> None:
     """One meta-parameter at the tuned pair, the other varied (fixed runs, resumable), success and grasping time."""
-    from ..agent.tuned import TunedFileError
+    from ..api.tuned import TunedFileError
     from ..results.store import ResultsError
     from ..results.sweep_plot import draw_fig5
     from ..sweeps import fig5_points, others_on_first, summary, tuned_centre

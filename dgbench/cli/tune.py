@@ -20,13 +20,13 @@ def tune() -> None:
 
 
 def _tuned_default(method: str) -> Path:
-    from ..agent.tuned import default_path
+    from ..api.tuned import default_path
 
     return default_path(method)
 
 
 def _may_replace(path: Path, protocol, force: bool) -> None:
-    from ..agent.tuned import TunedFileError, check_replace
+    from ..api.tuned import TunedFileError, check_replace
 
     try:
         check_replace(path, protocol, force)
@@ -35,7 +35,7 @@ def _may_replace(path: Path, protocol, force: bool) -> None:
 
 
 def _write_tuned(record, path: Path, force: bool) -> None:
-    from ..agent.tuned import protocol_text, write
+    from ..api.tuned import protocol_text, write
 
     _may_replace(path, record.protocol, force)
     write(record, path)
@@ -144,7 +144,7 @@ def _print_neighbours(path: Path) -> None:
 def tune_bo(setup, iterations, trials, seed, initial, workers, out_dir, tuned_path, scenarios, force) -> None:
     """SMAC3 (random forest, expected improvement) over the action space; history, best pair (resumable)."""
 
-    from ..agent.tuned import Protocol
+    from ..api.tuned import Protocol
     from ..tuning.bo import BOSpec, run_bo, to_tuned
 
     spec = BOSpec(setup, iterations, trials, seed, initial, scenarios_dir=str(scenarios) if scenarios else None)

@@ -23,7 +23,7 @@ import sys
 import traceback
 from pathlib import Path
 
-from ..agent import (
+from ..api import (
     HISTORY,
     AgentError,
     EpisodeInfo,

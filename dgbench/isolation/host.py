@@ -32,8 +32,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..agent import AgentError, EpisodeInfo, MetaParams, Observation
-from ..agent.params import RejectedAction
+from ..api import AgentError, EpisodeInfo, MetaParams, Observation
+from ..api.params import RejectedAction
 from ..plugins import AgentSpec, static_identity
 from .wire import Channel, Timeout, WireError, number, text
 

@@ -54,8 +54,8 @@ import gymnasium as gym
 import numpy as np
 
 from .. import ENV_ID, register_envs
-from ..agent import ACTION_HIGH, ACTION_LOW, MetaParams
-from ..agent.observation import FLAT_DIM
+from ..api import ACTION_HIGH, ACTION_LOW, MetaParams
+from ..api.observation import FLAT_DIM
 from ..scenario.setups import SETUPS
 
 TERMINAL = ("success", "collision", "knocked_over", "error")  # the others are time limits: truncated

@@ -53,8 +53,8 @@ import gymnasium as gym
 import numpy as np
 
 from .. import __version__
-from ..agent import ACTION_HIGH, ACTION_LOW
-from ..agent.mc_record import RECORD_NAME
+from ..api import ACTION_HIGH, ACTION_LOW
+from ..api.mc_record import RECORD_NAME
 
 VARIANTS = ("t", "l", "tl")
 INIT_MEANS = ("tuned", "centre")  # where the policy's action means start (TrainConfig.init_mean)
@@ -81,7 +81,7 @@ def resolve_fixed(variant: str, look_ahead: float | None = None, time_budget: fl
         return {}
     given = look_ahead if need == "look_ahead" else time_budget
     if given is None:
-        from ..agent.tuned import COMMANDS, TunedFileError, default_path, read
+        from ..api.tuned import COMMANDS, TunedFileError, default_path, read
 
         path = default_path("grid_search")
         option = "--fixed-look-ahead" if need == "look_ahead" else "--fixed-time-budget"
@@ -106,7 +106,7 @@ def resolve_mean_init(variant: str, how: str) -> list[float] | None:
         raise TrainingError(f"unknown --init-mean {how!r}; expected one of {', '.join(INIT_MEANS)}")
     if how == "centre":
         return None
-    from ..agent.tuned import COMMANDS, TunedFileError, default_path, read
+    from ..api.tuned import COMMANDS, TunedFileError, default_path, read
 
     path = default_path("grid_search")
     fix = f"make {path} with `{COMMANDS['grid_search']}`, or pass --init-mean centre"
@@ -234,7 +234,7 @@ def read_meta(path: str | os.PathLike) -> dict:
 def _atomic_save(model, path: Path, meta: dict) -> None:
     import torch
 
-    from ..agent.actor import ACTOR_FILE
+    from ..api.actor import ACTOR_FILE
     from .ppo import actor_state
 
     tmp = path.with_name(path.name + ".tmp")
@@ -276,7 +276,7 @@ def export_actor(checkpoint: str | os.PathLike, out: str | os.PathLike, note: di
     """A slim copy of a checkpoint for shipping (the actor's plain state dict and the dgbench
     record, without SB3's policy, critic and optimizer); ``note`` is added to the record
     (e.g. where it came from). The mc agents read it like the full checkpoint."""
-    from ..agent.actor import ACTOR_FILE
+    from ..api.actor import ACTOR_FILE
 
     shipped = (ACTOR_FILE, META_NAME)  # what an agent reads: the actor's plain weights and the record
     src, out = Path(checkpoint), Path(out)

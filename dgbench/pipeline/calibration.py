@@ -71,7 +71,7 @@ def _agent_decision(rng) -> float:
     """A random decision from a full 5-iteration observation (flattened, as a learned agent
     would read it): what the built-in random agent does, written here because dgbench never
     imports the built-in agents."""
-    from ..agent import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE, IterationState, MetaParams, Observation
+    from ..api import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE, IterationState, MetaParams, Observation
 
     states = [IterationState.from_array(rng.normal(size=113).astype(np.float32)) for _ in range(5)]
     draw = np.random.default_rng(0)

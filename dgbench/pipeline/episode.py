@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..agent import Agent, AgentError, EpisodeInfo, GraspSearch, IterationState, Observation, pad_obstacles, sanitize
-from ..agent.observation import MAX_OBSTACLES
+from ..api import Agent, AgentError, EpisodeInfo, GraspSearch, IterationState, Observation, pad_obstacles, sanitize
+from ..api.observation import MAX_OBSTACLES
 from ..collision.planning_scene import PlanningScene
 from ..collision.planning_scene import warm_up as warm_up_collision
 from ..geometry import matrix_to_quat
@@ -45,10 +45,10 @@ from .execution import PathFollower, grasp_ready
 from .grasp_planner import GraspChoice, GraspPlanner, pose_matrix
 from .grasping import STEPS_PER_FRAME, execute_grasp
 from .learned_predictor import default_predictor
+from .metered_tools import MeteredTools, plan_charged, predict_charged
 from .motion_planner import check_edge, edge_configurations
 from .perception import SIZE_NOISE, Perception
 from .predictor import ConstantVelocity, Predictor, fit_velocity
-from .tools import MeteredTools, plan_charged, predict_charged
 from .transport import Transport
 
 TIME_CAP = 90.0  # s: longer than any trajectory (the slowest rectangular path takes 79 s)

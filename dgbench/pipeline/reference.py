@@ -525,7 +525,7 @@ def measure_agent_decision(n: int = 500, seed: int = 0) -> Timing:
     import torch
     from torch import nn
 
-    from ..agent import FLAT_DIM
+    from ..api import FLAT_DIM
     from ..learning.ppo import HIDDEN, LstmFc
 
     torch.manual_seed(seed)

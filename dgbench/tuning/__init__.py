@@ -3,6 +3,6 @@
 `grid` evaluates a grid of fixed pairs through the runner (resumable) and `bo` runs SMAC3 over
 the same space, each evaluation a runner run; both write the small versioned tuned file
 (``dgbench/data/tuned/<method>.json``) whose format, reader and writer are the agent API's
-(`dgbench.agent.tuned`), since the ``grid_search`` and ``bo`` agents read it. Nothing is
+(`dgbench.api.tuned`), since the ``grid_search`` and ``bo`` agents read it. Nothing is
 imported here.
 """

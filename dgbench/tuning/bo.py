@@ -36,7 +36,7 @@ from pathlib import Path
 
 import pyarrow as pa
 
-from ..agent import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE
+from ..api import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE
 from ..results.store import read_table, write_parquet
 from ..runner import RunProgress
 from .grid import PairScore, best, evaluate_pair, pair_run_spec, suite_version
@@ -388,7 +388,7 @@ def _score_of(row: dict) -> PairScore:
 
 def command(spec: BOSpec, out_dir: str | os.PathLike) -> str:
     """The command that reproduces (or resumes) this optimisation."""
-    from ..agent.tuned import shown_path
+    from ..api.tuned import shown_path
 
     scen = f" --scenarios {spec.scenarios_dir}" if spec.scenarios_dir else ""
     return (f"dgbench tune bo --setup {spec.setup} --iterations {spec.iterations} --trials {spec.trials} "
@@ -396,9 +396,9 @@ def command(spec: BOSpec, out_dir: str | os.PathLike) -> str:
 
 
 def to_tuned(spec: BOSpec, result: BOResult, out_dir: str | os.PathLike):
-    """The tuned-file record of a finished optimisation (`dgbench.agent.tuned`)."""
+    """The tuned-file record of a finished optimisation (`dgbench.api.tuned`)."""
     from .. import __version__
-    from ..agent.tuned import Objective, Protocol, Tuned, shown_path
+    from ..api.tuned import Objective, Protocol, Tuned, shown_path
 
     b = result.best
     return Tuned(

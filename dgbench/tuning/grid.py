@@ -31,7 +31,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from ..agent import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE
+from ..api import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE
 from ..plugins import prepare_agent
 from ..results.score import wilson_interval
 from ..results.store import OUTCOMES, ResultStore, read_table, write_parquet
@@ -373,7 +373,7 @@ def draw_heatmaps(table: pa.Table, spec: GridSpec, out_dir: Path) -> list[Path]:
 
 def command(spec: GridSpec, out_dir: str | os.PathLike) -> str:
     """The command that reproduces (or resumes) this grid."""
-    from ..agent.tuned import shown_path
+    from ..api.tuned import shown_path
 
     scen = f" --scenarios {spec.scenarios_dir}" if spec.scenarios_dir else ""
     refine = "" if spec.centre is None else f" --refine --fine {spec.fine}"
@@ -383,7 +383,7 @@ def command(spec: GridSpec, out_dir: str | os.PathLike) -> str:
 
 def protocol(spec: GridSpec):
     """The tuned file's protocol record of this grid (stage 2 counts its new pairs only)."""
-    from ..agent.tuned import Protocol
+    from ..api.tuned import Protocol
 
     if spec.centre is None:
         return Protocol(trials=spec.trials, values=spec.values)
@@ -393,9 +393,9 @@ def protocol(spec: GridSpec):
 
 
 def to_tuned(spec: GridSpec, result: GridResult, out_dir: str | os.PathLike):
-    """The tuned-file record of a finished grid (`dgbench.agent.tuned`)."""
+    """The tuned-file record of a finished grid (`dgbench.api.tuned`)."""
     from .. import __version__
-    from ..agent.tuned import Objective, Tuned, shown_path
+    from ..api.tuned import Objective, Tuned, shown_path
 
     b = result.best
     return Tuned(

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dgbench.agent import LOOK_AHEAD_RANGE, Agent, MetaParams, Observation
+from dgbench.api import LOOK_AHEAD_RANGE, Agent, MetaParams, Observation
 
 
 class ReachTimeAgent(Agent):

@@ -5,7 +5,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from typing import ClassVar
 
-from .episode import EpisodeInfo
+from .episode_info import EpisodeInfo
 from .observation import Observation
 from .params import MetaParams
 
@@ -17,7 +17,7 @@ class Agent(ABC):
     ``--param k=v``); per episode ``reset(info)`` then ``act(obs)`` once per iteration, in a
     process forked for that episode (so each episode starts from the agent as built);
     ``close()`` once at the end. ``act`` must return a `MetaParams`; what is out of range
-    is clipped and counted, what is not finite is an error (see `dgbench.agent.sanitize`).
+    is clipped and counted, what is not finite is an error (see `dgbench.api.sanitize`).
     Every tool called through ``obs.tools`` is charged to the episode clock, and so is each
     decision: the virtual clock charges it a constant, and `dgbench run` holds the agent's own
     computation to an allowance per decision (docs/sandbox.md); the wall clock charges the

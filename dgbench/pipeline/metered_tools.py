@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..agent import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE, GraspIK, PlanOutcome, Tools, check_pose, check_seconds
+from ..api import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE, GraspIK, PlanOutcome, Tools, check_pose, check_seconds
 from ..geometry import matrix_to_quat
 from .clock import Clock, Stopwatch
 from .grasp_planner import GraspPlanner

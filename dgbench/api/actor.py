@@ -4,7 +4,7 @@ mean layer of the action distribution.
 
 Training builds its policy from `LstmFc` and exports an `Actor`'s plain state dict
 (``actor.pt`` inside a checkpoint, `dgbench.learning.ppo.actor_state`); the ``mc_*`` agents load
-exactly that. Needs torch (``pip install 'dgbench[learning]'``), so ``dgbench.agent`` does not
+exactly that. Needs torch (``pip install 'dgbench[learning]'``), so ``dgbench.api`` does not
 import this module.
 """
 
