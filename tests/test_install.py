@@ -52,3 +52,42 @@ def test_the_meta_controllers_say_which_extra_they_need(tmp_path):
                     tmp_path)
     assert done.returncode != 0
     assert "dgbench[learning]" in done.stdout + done.stderr
+
+
+def _build(tmp_path, *args) -> Path:
+    out = tmp_path / "dist"
+    done = subprocess.run([sys.executable, "-m", "build", "--no-isolation", "--outdir", str(out), *args, str(REPO)],
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    return out
+
+
+def _wheel_files(dist: Path) -> set[str]:
+    import zipfile
+
+    (wheel,) = dist.glob("dgbench-*.whl")
+    with zipfile.ZipFile(wheel) as z:
+        return {n for n in z.namelist() if ".dist-info/" not in n}
+
+
+def _tracked(pattern: str) -> set[str]:
+    """The repository's files that git tracks (a stray untracked file must not decide the test)."""
+    out = subprocess.run(["git", "ls-files", pattern], cwd=REPO, capture_output=True, text=True, check=True).stdout
+    return set(out.split())
+
+
+def test_the_wheel_holds_every_module_the_data_and_the_suites(tmp_path):
+    """Every module under dgbench/ and agents/ (as dgbench_agents), every shipped data file and
+    every frozen suite (into dgbench/suites/): a forgotten subpackage fails here, not at a user's
+    import. The sdist builds the same wheel as the source tree."""
+    from_sdist = _wheel_files(_build(tmp_path / "a"))  # `build` makes the sdist, then the wheel from it
+    expected = {f for f in _tracked("dgbench") if f.endswith(".py") or f.startswith("dgbench/data/")}
+    expected |= {"dgbench_agents/" + f.removeprefix("agents/") for f in _tracked("agents") if f.endswith(".py")}
+    expected |= {"dgbench/suites/" + Path(f).name for f in _tracked("scenarios") if f.endswith(".json.gz")}
+    assert len([f for f in expected if f.startswith("dgbench/suites/")]) >= 4
+    assert "dgbench/isolation/host.py" in expected
+    missing, extra = expected - from_sdist, from_sdist - expected
+    assert not missing, f"not in the wheel: {sorted(missing)}"
+    assert not extra, f"in the wheel but not tracked in the repository: {sorted(extra)}"
+    from_tree = _wheel_files(_build(tmp_path / "b", "--wheel"))
+    assert from_tree == from_sdist, f"the sdist's wheel differs from the tree's: {sorted(from_tree ^ from_sdist)}"

@@ -11,14 +11,21 @@ from .setups import SETUPS
 
 
 def scenarios_dir() -> Path:
-    """`$DGBENCH_SCENARIOS`, else the repository's `scenarios/` beside the package, else ./scenarios."""
+    """Where the frozen suites are read from (``--scenarios`` overrides it per command):
+
+    `$DGBENCH_SCENARIOS`, else the installed package's ``dgbench/suites/`` (a wheel carries them
+    there), else the repository's ``scenarios/`` beside the source tree (a checkout, an editable
+    install). There is no fall-back to the working folder: which suite a run reads must not
+    depend on where it was started.
+    """
     env = os.environ.get("DGBENCH_SCENARIOS")
     if env:
         return Path(env)
-    beside = Path(__file__).resolve().parents[2] / "scenarios"
-    if beside.is_dir():
-        return beside
-    return Path.cwd() / "scenarios"
+    package = Path(__file__).resolve().parents[1]
+    installed = package / "suites"
+    if installed.is_dir():
+        return installed
+    return package.parent / "scenarios"
 
 
 def setup_path(setup: str, directory: Path | None = None) -> Path:
