@@ -74,7 +74,7 @@ def test_readme_links_resolve():
 
 
 def test_mkdocs_build_strict(tmp_path):
-    # the API page imports nothing, but griffe finds dgbench through the handler's paths: ["."]
+    # griffe reads dgbench from this checkout (the handler's paths: ["."]); PYTHONPATH keeps it first if griffe imports
     path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)
     env = {**os.environ, "PYTHONPATH": path, "NO_MKDOCS_2_WARNING": "1"}
     proc = subprocess.run(
