@@ -169,3 +169,25 @@ def test_frozen_suites_are_gzipped_and_headers_read_alone(tmp_path):
 def test_whole_suites_regenerate_byte_for_byte(tmp_path):
     outcomes = build_suites(ALL, scenarios_dir(), check_only=True, workers=2)
     assert {o.setup: o.status for o in outcomes} == {s: "identical" for s in ALL}
+
+
+def test_where_the_suites_are_read_from(tmp_path, monkeypatch):
+    """$DGBENCH_SCENARIOS first; else a wheel's dgbench/suites/; else the checkout's scenarios/
+    (never the working folder: a run's suite must not depend on where it started)."""
+    import dgbench.scenario.suites as suites_mod
+
+    repo = suites_mod.Path(suites_mod.__file__).resolve().parents[2]
+    monkeypatch.delenv("DGBENCH_SCENARIOS", raising=False)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "scenarios").mkdir()
+    assert scenarios_dir() == repo / "scenarios"  # this checkout holds no dgbench/suites/
+    monkeypatch.setenv("DGBENCH_SCENARIOS", str(tmp_path / "mine"))
+    assert scenarios_dir() == tmp_path / "mine"
+    assert setup_path("household") == tmp_path / "mine" / "household.json.gz"
+    monkeypatch.delenv("DGBENCH_SCENARIOS")
+    # An installed layout: <site>/dgbench/scenario/suites.py beside <site>/dgbench/suites/.
+    fake = tmp_path / "site" / "dgbench" / "scenario" / "suites.py"
+    fake.parent.mkdir(parents=True)
+    (tmp_path / "site" / "dgbench" / "suites").mkdir()
+    monkeypatch.setattr(suites_mod, "__file__", str(fake))
+    assert scenarios_dir() == tmp_path / "site" / "dgbench" / "suites"
