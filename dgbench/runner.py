@@ -173,12 +173,8 @@ def _error_output(w: _Worker, trial_id: int, message: str) -> TrialOutput:
 
 
 def _error_row(spec: RunSpec, trial_id: int, seed: int, message: str) -> TrialOutput:
-    row = TrialRow(
-        setup=spec.setup, trial_id=trial_id, agent=spec.agent_label, benchmark_version=spec.benchmark_version,
-        clock=spec.clock, outcome="error", success=False, grasp_time=None, episode_time=0.0, iterations=0,
-        t_agent=0.0, t_prediction=0.0, t_ik=0.0, t_grasp_planning=0.0, t_motion_planning=0.0, collision_checks=0,
-        clipped_actions=0, error=message, seed=seed,
-    )
+    row = TrialRow.of_error(message, setup=spec.setup, trial_id=trial_id, agent=spec.agent_label,
+                            benchmark_version=spec.benchmark_version, clock=spec.clock, seed=seed)
     return TrialOutput(trial_id, row, [])
 
 

@@ -1,5 +1,6 @@
 """Result files: schema round trip, validation that names the file, and a store that survives kill -9."""
 
+import dataclasses
 import json
 import os
 import shutil
@@ -94,6 +95,33 @@ def test_rows_are_validated():
     with pytest.raises(ValueError, match="contradicts"):
         TrialRow(**{**trial(0, "collision").to_dict(), "success": True})
     assert set(OUTCOMES) == {"success", "collision", "knocked_over", "end_of_trajectory", "timeout", "error"}
+
+
+def test_the_schemas_are_the_row_fields_and_match_the_shipped_results():
+    # One definition: each row dataclass's fields are its file's columns, in order, documented,
+    # nullable exactly where the field allows None; and a committed run's files have that schema
+    # (field docs included), so deriving the schema changed no byte of it.
+    for row, schema in ((TrialRow, TRIAL_SCHEMA), (IterationRow, ITERATION_SCHEMA)):
+        assert [f.name for f in dataclasses.fields(row)] == schema.names
+        assert all(f.metadata[b"doc"] for f in schema)
+    assert [f.name for f in TRIAL_SCHEMA if f.nullable] == ["grasp_time", "error"]
+    assert not any(f.nullable for f in ITERATION_SCHEMA)
+    shipped = Path(__file__).resolve().parent.parent / "results" / "blocks_3_6" / "grid_search.parquet"
+    assert pq.read_schema(shipped).remove_metadata().equals(TRIAL_SCHEMA, check_metadata=True)
+    assert pq.read_schema(shipped.with_name("grid_search.iterations.parquet")).remove_metadata().equals(
+        ITERATION_SCHEMA, check_metadata=True)
+
+
+def test_an_error_row_zeroes_every_measured_column():
+    row = TrialRow.of_error("boom", setup=SETUP, trial_id=4, agent=AGENT, benchmark_version="v1", clock="virtual",
+                            seed=7)
+    d = row.to_dict()
+    assert (d["outcome"], d["success"], d["grasp_time"], d["error"], d["seed"]) == ("error", False, None, "boom", 7)
+    measured = [f for f in TRIAL_SCHEMA if (pa.types.is_integer(f.type) or pa.types.is_floating(f.type))
+                and f.name not in ("trial_id", "seed", "grasp_time")]
+    assert len(measured) == 9 and all(d[f.name] == 0 for f in measured)
+    assert all(type(d[f.name]) is (float if pa.types.is_floating(f.type) else int) for f in measured)
+    assert trials_table([row]).schema.equals(TRIAL_SCHEMA)
 
 
 def test_read_trials_names_the_bad_file(tmp_path):

@@ -50,51 +50,18 @@ SAMPLE_TRIALS = 50  # "sample": the first 50 trials of the suite (a reference se
 _NAME = re.compile(r"^[A-Za-z0-9_+\-][A-Za-z0-9_.+=%\-]*$")  # labels hold `=` (fixed_look_ahead=2_...) and %XX escapes (a path in a parameter)
 
 
-def _f(name: str, type_: pa.DataType, doc: str, nullable: bool = False) -> pa.Field:
-    return pa.field(name, type_, nullable=nullable, metadata={"doc": doc})
+def _column(type_: pa.DataType, doc: str):
+    """A row field that is also a parquet column: its Arrow type and its documentation. A column
+    is nullable exactly when its annotation allows None."""
+    return _field(metadata={"arrow": type_, "doc": doc})
 
 
-TRIAL_SCHEMA = pa.schema([
-    _f("setup", pa.string(), "setup name, e.g. blocks_3_6"),
-    _f("trial_id", pa.int32(), "trial index within the setup's frozen suite"),
-    _f("agent", pa.string(), "agent name"),
-    _f("benchmark_version", pa.string(), "scenario checksums + cost model + code version"),
-    _f("clock", pa.string(), "virtual | wall"),
-    _f("outcome", pa.string(), "one of " + ", ".join(OUTCOMES)),
-    _f("success", pa.bool_(), "outcome == success"),
-    _f("grasp_time", pa.float64(), "simulated s when the object was lifted; null unless success", True),
-    _f("episode_time", pa.float64(), "simulated s at the end of the episode"),
-    _f("iterations", pa.int32(), "grasping-loop iterations"),
-    _f("t_agent", pa.float64(), "s charged to the clock by the agent"),
-    _f("t_prediction", pa.float64(), "s charged by the pose predictor"),
-    _f("t_ik", pa.float64(), "s charged by IK"),
-    _f("t_grasp_planning", pa.float64(), "s charged by grasp planning"),
-    _f("t_motion_planning", pa.float64(), "s charged by motion planning"),
-    _f("collision_checks", pa.int64(), "collision checks in the episode"),
-    _f("clipped_actions", pa.int32(), "meta-parameters clipped into range"),
-    _f("error", pa.string(), "the error message; null unless outcome == error", True),
-    _f("seed", pa.int64(), "the trial's seed"),
-])
-
-ITERATION_SCHEMA = pa.schema([
-    _f("setup", pa.string(), "setup name"),
-    _f("trial_id", pa.int32(), "trial index"),
-    _f("agent", pa.string(), "agent name"),
-    _f("iteration", pa.int32(), "iteration index within the trial, from 0"),
-    _f("sim_time", pa.float64(), "simulated s at the start of the iteration"),
-    _f("look_ahead", pa.float64(), "T_L as applied (s)"),
-    _f("time_budget", pa.float64(), "T_T as applied (s)"),
-    _f("look_ahead_raw", pa.float64(), "T_L as the agent returned it; may be NaN"),
-    _f("time_budget_raw", pa.float64(), "T_T as the agent returned it; may be NaN"),
-    _f("grasp_index", pa.int8(), "grasp chosen, -1 for none"),
-    _f("grasp_ok", pa.bool_(), "a reachable grasp was found"),
-    _f("plan_success", pa.bool_(), "the motion planner found a path"),
-    _f("plan_time", pa.float64(), "s charged to motion planning"),
-    _f("plan_checks", pa.int64(), "collision checks in planning"),
-    _f("ee_target_distance", pa.float64(), "m from the end effector to the target's estimated (perceived) position"),
-    _f("predicted_distance", pa.float64(), "m from the end effector to the target's predicted position"),
-    _f("charged", pa.float64(), "total s charged this iteration"),
-])
+def _schema(row: type) -> pa.Schema:
+    """The parquet schema of a row dataclass: its fields, in order, as columns."""
+    return pa.schema([
+        pa.field(f.name, f.metadata["arrow"], nullable=str(f.type).endswith("| None"), metadata={"doc": f.metadata["doc"]})
+        for f in fields(row)
+    ])
 
 
 class ResultsError(ValueError):
@@ -106,29 +73,33 @@ def _check(cond: bool, message: str) -> None:
         raise ValueError(message)
 
 
+# The two row types are the one definition of their columns: TRIAL_SCHEMA and ITERATION_SCHEMA
+# are made from their fields (name, order, type, doc), so a column is added in one place.
+
+
 @dataclass(frozen=True)
 class TrialRow:
     """One trial's result; validated on construction so that bad rows never reach a file."""
 
-    setup: str
-    trial_id: int
-    agent: str
-    benchmark_version: str
-    clock: str
-    outcome: str
-    success: bool
-    grasp_time: float | None
-    episode_time: float
-    iterations: int
-    t_agent: float
-    t_prediction: float
-    t_ik: float
-    t_grasp_planning: float
-    t_motion_planning: float
-    collision_checks: int
-    clipped_actions: int
-    error: str | None
-    seed: int
+    setup: str = _column(pa.string(), "setup name, e.g. blocks_3_6")
+    trial_id: int = _column(pa.int32(), "trial index within the setup's frozen suite")
+    agent: str = _column(pa.string(), "agent name")
+    benchmark_version: str = _column(pa.string(), "scenario checksums + cost model + code version")
+    clock: str = _column(pa.string(), "virtual | wall")
+    outcome: str = _column(pa.string(), "one of " + ", ".join(OUTCOMES))
+    success: bool = _column(pa.bool_(), "outcome == success")
+    grasp_time: float | None = _column(pa.float64(), "simulated s when the object was lifted; null unless success")
+    episode_time: float = _column(pa.float64(), "simulated s at the end of the episode")
+    iterations: int = _column(pa.int32(), "grasping-loop iterations")
+    t_agent: float = _column(pa.float64(), "s charged to the clock by the agent")
+    t_prediction: float = _column(pa.float64(), "s charged by the pose predictor")
+    t_ik: float = _column(pa.float64(), "s charged by IK")
+    t_grasp_planning: float = _column(pa.float64(), "s charged by grasp planning")
+    t_motion_planning: float = _column(pa.float64(), "s charged by motion planning")
+    collision_checks: int = _column(pa.int64(), "collision checks in the episode")
+    clipped_actions: int = _column(pa.int32(), "meta-parameters clipped into range")
+    error: str | None = _column(pa.string(), "the error message; null unless outcome == error")
+    seed: int = _column(pa.int64(), "the trial's seed")
 
     def __post_init__(self):
         _check(self.outcome in OUTCOMES, f"trial {self.trial_id}: outcome {self.outcome!r} not in {OUTCOMES}")
@@ -140,6 +111,16 @@ class TrialRow:
         _check((self.error is not None) == (self.outcome == "error"),
                f"trial {self.trial_id}: error must be set exactly when outcome is 'error'")
 
+    @classmethod
+    def of_error(cls, message: str, *, setup: str, trial_id: int, agent: str, benchmark_version: str, clock: str,
+                 seed: int) -> TrialRow:
+        """The row of a trial that gave no result (its episode died, hung or could not start):
+        outcome ``error`` with `message`, and every measured column zero."""
+        known = dict(setup=setup, trial_id=trial_id, agent=agent, benchmark_version=benchmark_version, clock=clock,
+                     seed=seed, outcome="error", success=False, grasp_time=None, error=message)
+        zero = {f.name: 0.0 if pa.types.is_floating(f.metadata["arrow"]) else 0 for f in fields(cls) if f.name not in known}
+        return cls(**known, **zero)
+
     def to_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
@@ -148,29 +129,33 @@ class TrialRow:
 class IterationRow:
     """One iteration of the grasping loop: what the agent chose and what it led to."""
 
-    setup: str
-    trial_id: int
-    agent: str
-    iteration: int
-    sim_time: float
-    look_ahead: float
-    time_budget: float
-    look_ahead_raw: float
-    time_budget_raw: float
-    grasp_index: int
-    grasp_ok: bool
-    plan_success: bool
-    plan_time: float
-    plan_checks: int
-    ee_target_distance: float
-    predicted_distance: float
-    charged: float
+    setup: str = _column(pa.string(), "setup name")
+    trial_id: int = _column(pa.int32(), "trial index")
+    agent: str = _column(pa.string(), "agent name")
+    iteration: int = _column(pa.int32(), "iteration index within the trial, from 0")
+    sim_time: float = _column(pa.float64(), "simulated s at the start of the iteration")
+    look_ahead: float = _column(pa.float64(), "T_L as applied (s)")
+    time_budget: float = _column(pa.float64(), "T_T as applied (s)")
+    look_ahead_raw: float = _column(pa.float64(), "T_L as the agent returned it; may be NaN")
+    time_budget_raw: float = _column(pa.float64(), "T_T as the agent returned it; may be NaN")
+    grasp_index: int = _column(pa.int8(), "grasp chosen, -1 for none")
+    grasp_ok: bool = _column(pa.bool_(), "a reachable grasp was found")
+    plan_success: bool = _column(pa.bool_(), "the motion planner found a path")
+    plan_time: float = _column(pa.float64(), "s charged to motion planning")
+    plan_checks: int = _column(pa.int64(), "collision checks in planning")
+    ee_target_distance: float = _column(pa.float64(), "m from the end effector to the target's estimated (perceived) position")
+    predicted_distance: float = _column(pa.float64(), "m from the end effector to the target's predicted position")
+    charged: float = _column(pa.float64(), "total s charged this iteration")
 
     def __post_init__(self):
         _check(-1 <= self.grasp_index <= 127, f"trial {self.trial_id}: grasp_index {self.grasp_index} outside [-1, 127]")
 
     def to_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+TRIAL_SCHEMA = _schema(TrialRow)
+ITERATION_SCHEMA = _schema(IterationRow)
 
 
 @dataclass(frozen=True)
