@@ -2,9 +2,10 @@
 
 A checkpoint is the file `dgbench train mc` writes (``checkpoint.zip``: stable-baselines3's
 zip with a ``dgbench_mc.json`` record of the variant and the fixed value, and the actor alone
-as a plain state dict, ``actor.pt``). Agents import only the agent API, numpy and torch: this
-module loads ``actor.pt`` into the agent API's `dgbench.api.actor.Actor`, the network the
-training's policy is built from (the tests check both give the same means). The action is deterministic: the policy mean, clipped to the action space; the
+as a plain state dict, ``actor.pt``). Agents import only the agent API, numpy and torch; these
+also read that checkpoint, the one format they share with the training that writes it: its
+record (`dgbench.learning.mc_record`, no torch) and its network, `dgbench.learning.actor.Actor`,
+the one the training's policy is built from (the tests check both give the same means). The action is deterministic: the policy mean, clipped to the action space; the
 uncontrolled parameter of MC(T)/MC(L) is the fixed value it was trained with. CPU only.
 
 Default checkpoint: the package's ``data/mc/<variant>.zip`` (shipped for all three variants;
@@ -23,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from dgbench.api import ACTION_HIGH, ACTION_LOW, Agent, MetaParams, Observation
-from dgbench.api.mc_record import RECORD_NAME, shipped_path
+from dgbench.learning.mc_record import RECORD_NAME, shipped_path
 
 NAMES = ("look_ahead", "time_budget")
 
@@ -49,7 +50,7 @@ def load_actor(path: str | Path, variant: str) -> tuple[object, dict]:
         raise ValueError(f"mc_{variant}: no checkpoint at {path}. Train one with "
                          f"`dgbench train mc --variant {variant} --episodes N`, then pass "
                          f"--param checkpoint=results/training/mc_{variant}/seed_0/checkpoint.zip")
-    from dgbench.api.actor import ACTOR_FILE, Actor
+    from dgbench.learning.actor import ACTOR_FILE, Actor
 
     try:
         with zipfile.ZipFile(path) as z:

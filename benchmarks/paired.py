@@ -1,6 +1,7 @@
 """Two runs of one setup paired on the trials both ran: each's success, the difference with its
-95 % Newcombe interval, b and c, and McNemar's exact p (what `dgbench score --against` gives
-within one results folder, for runs in different folders: a sweep's point against a leaderboard run).
+95 % Newcombe interval, the trials only one of the two succeeded on, and McNemar's exact p (what
+`dgbench score --against` gives within one results folder, for runs in different folders: a
+sweep's point against a leaderboard run).
 
     python benchmarks/paired.py results/cluttered_household/mc_tl.parquet \\
         "results/sweeps/fig5/cluttered_household/fixed_look_ahead=1_time_budget=1.parquet"
@@ -28,7 +29,7 @@ def main(argv=None) -> int:
     r = paired_row(a, b)
     print(f"{a.agent} against {b.agent} on {r['n_common']} common {a.setup} trials: {r['success_rate']:.3f} vs "
           f"{r['success_rate_against']:.3f}, difference {r['difference']:+.3f} [{r['ci_low']:+.3f}, {r['ci_high']:+.3f}], "
-          f"b = {r['b']}, c = {r['c']}, McNemar p = {r['mcnemar_p']:.3g}")
+          f"only {a.agent} succeeded on {r['b']}, only {b.agent} on {r['c']}, McNemar's exact p = {r['mcnemar_p']:.3g}")
     return 0
 
 

@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from dgbench.api.mc_record import PAPER_EPISODES, PAPER_STD_EVERY
+from dgbench.learning.mc_record import PAPER_EPISODES, PAPER_STD_EVERY
 
 
 def main(argv=None) -> int:

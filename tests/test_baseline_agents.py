@@ -12,6 +12,7 @@ from dgbench import __version__
 from dgbench.api import AgentError, GraspIK, IterationState, MetaParams, Observation, PlanOutcome, Tools
 from dgbench.api import tuned as tf
 from dgbench.plugins import make_agent
+from dgbench.tuning import tuned_file
 from dgbench_agents.online_ik import OnlineIKAgent, segment_centres
 from dgbench_agents.online_reachability import OnlineReachabilityAgent, reachability
 
@@ -133,7 +134,7 @@ def test_bad_parameters_are_refused():
 
 
 def test_time_budget_comes_from_the_grid_search_file(tmp_path):
-    path = tf.write(tf.Tuned("grid_search", "blocks_3_6", 3.0, 1.5, tf.Objective(0.5, 0.4, 0.6, 100), tf.Protocol(100, 8),
+    path = tuned_file.write(tf.Tuned("grid_search", "blocks_3_6", 3.0, 1.5, tf.Objective(0.5, 0.4, 0.6, 100), tf.Protocol(100, 8),
                              f"v-{__version__}", __version__, "virtual", "dgbench tune grid"), tmp_path / "grid.json")
     assert OnlineIKAgent(tuned=str(path)).time_budget == 1.5
     r = OnlineReachabilityAgent(tuned=str(path))

@@ -291,7 +291,11 @@ def test_the_record_says_how_it_was_trained_and_the_leaderboard_names_it(tiny_ru
     LEADERBOARD.md's lines name a shipped checkpoint with its schedule beside the paper's, and
     say which are not shipped."""
     from dgbench import __version__
-    from dgbench.api.mc_record import leaderboard_lines
+    from dgbench.learning.mc_record import leaderboard_notes
+    from dgbench.results.leaderboard import trained_lines
+
+    def leaderboard_lines(paths):
+        return trained_lines(leaderboard_notes(paths))
     from dgbench.learning.mc_train import export_actor
 
     out, _, second = tiny_run
@@ -311,14 +315,14 @@ def test_the_record_says_how_it_was_trained_and_the_leaderboard_names_it(tiny_ru
     assert f"{meta['episodes']:,} episodes on `blocks_3_6`" in tl and f"benchmark `{meta['benchmark_version']}`" in tl and "every 5,000 episodes (the paper's)" in tl and meta["command"] in tl
     look, budget = meta["mean_init"]
     assert f"started at the grid search's tuned pair (T_L {look:g} s, T_T {budget:g} s)" in tl and " core-hours; " in tl
-    from dgbench.api.mc_record import start_text
+    from dgbench.learning.mc_record import start_text
 
     assert start_text({"init_mean": "tuned", "mean_init": [1.0], "controls": ["time_budget"], "fixed": {"look_ahead": 2.0}}) == (
         "T_L fixed at 2 s; started at the grid search's tuned value (T_T 1 s)")
     (tmp_path / "bad.zip").write_text("not a zip")
     assert "not a dgbench meta-controller checkpoint" in leaderboard_lines({"l": tmp_path / "bad.zip"})[-1]
     meta["std_every"] = 500
-    from dgbench.api.mc_record import schedule_text
+    from dgbench.learning.mc_record import schedule_text
 
     assert schedule_text(meta) == ("std from 1 down by 0.05 every 500 episodes "
                                    "(compressed 10x against the paper's 5,000 and 150,000 episodes)")
@@ -333,7 +337,7 @@ def test_agent_without_checkpoint_says_how_to_make_one(tmp_path, monkeypatch):
 
 
 def test_the_shipped_mc_tl_acts_out_of_the_box():
-    from dgbench.api.mc_record import read_record, shipped_path
+    from dgbench.learning.mc_record import read_record, shipped_path
     from dgbench_agents.mc import MCTLAgent
 
     record = read_record(shipped_path("tl"))

@@ -45,7 +45,7 @@ def _agent_seed(trial_id: int) -> int:
 def _actor_checkpoint(folder: Path, variant: str) -> str:
     """A meta-controller checkpoint with an untrained actor (the rows, not the policy, are tested)."""
     torch = pytest.importorskip("torch")
-    from dgbench.api.actor import ACTOR_FILE, Actor
+    from dgbench.learning.actor import ACTOR_FILE, Actor
 
     controls = {"tl": ["look_ahead", "time_budget"], "t": ["time_budget"], "l": ["look_ahead"]}[variant]
     fixed = {"tl": {}, "t": {"look_ahead": 2.0}, "l": {"time_budget": 1.0}}[variant]

@@ -8,13 +8,11 @@ import pytest
 from rich.console import Console
 from scipy.stats import binomtest
 
+from dgbench.results.leaderboard import PAPER_HEADING, leaderboard_markdown, load_paper_table
 from dgbench.results.score import (
-    PAPER_HEADING,
     SCORE_SCHEMA,
     VersionMismatchError,
     excluded_files,
-    leaderboard_markdown,
-    load_paper_table,
     mcnemar_exact,
     newcombe_paired_interval,
     paired,
@@ -200,6 +198,16 @@ def test_paired_on_common_trials(tmp_path):
     assert (r["ci_low"], r["ci_high"]) == pytest.approx(newcombe_paired_interval(2, 6, 1, 1))
     with pytest.raises(ResultsError, match="no results for agent 'nobody'"):
         paired(tmp_path, "nobody")
+    # the tables name the two discordant counts in words, beside the test they feed
+    text = leaderboard_markdown(score(tmp_path, write=False), paired_table=paired(tmp_path, "random"))
+    header = next(ln for ln in text.splitlines() if ln.startswith("| setup | agent | n |"))
+    assert header.endswith("| only the agent succeeded | only random succeeded | McNemar p |")
+    assert "| `mc_tl` | 10 | 0.800 | 0.300 | +0.500 [" in text and "| 6 | 1 | 0.125 |" in text
+    assert "McNemar's exact test" in text and "b:" not in text
+    console = Console(record=True, width=250)
+    render_paired(console, paired(tmp_path, "random"))
+    out = console.export_text()
+    assert "only agent succeeded" in out and "only random succeeded" in out and "McNemar p" in out
 
 
 # ---------------------------------------------------------------- leaderboard and rendering

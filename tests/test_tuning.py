@@ -12,8 +12,10 @@ from dgbench import __version__
 from dgbench.api import AgentError, MetaParams
 from dgbench.api import tuned as tf
 from dgbench.plugins import make_agent, prepare_agent
+from dgbench.results.leaderboard import tuned_lines
 from dgbench.scenario.format import Scenario, save
 from dgbench.scenario.suites import load_setup
+from dgbench.tuning import tuned_file as tw
 from dgbench.tuning.grid import (
     HEATMAPS,
     GridSpec,
@@ -25,8 +27,8 @@ from dgbench.tuning.grid import (
     run_grid,
     scores_table,
 )
+from dgbench.tuning.grid import command as grid_command
 from dgbench.tuning.grid import protocol as grid_protocol
-from dgbench.tuning.grid import to_tuned as grid_tuned
 from dgbench_agents.bo import BOAgent
 from dgbench_agents.grid_search import GridSearchAgent
 
@@ -44,7 +46,7 @@ def record(method="grid_search", look_ahead=2.0, time_budget=1.0, version=__vers
 
 
 def test_tuned_file_round_trip_and_the_agents_read_the_same_pair(tmp_path):
-    path = tf.write(record(look_ahead=2.286, time_budget=1.5), tmp_path / "grid_search.json")
+    path = tw.write(record(look_ahead=2.286, time_budget=1.5), tmp_path / "grid_search.json")
     back = tf.read(path, "grid_search")
     assert dataclasses.replace(back, date="") == dataclasses.replace(record(look_ahead=2.286, time_budget=1.5), date="")
     assert (back.time_budget, back.protocol, back.objective.value) == (1.5, tf.Protocol(2000, 8), 0.7)
@@ -52,7 +54,7 @@ def test_tuned_file_round_trip_and_the_agents_read_the_same_pair(tmp_path):
     assert tf.tuned_pair("grid_search", str(path)).look_ahead == 2.286
     agent = GridSearchAgent(tuned=str(path))
     assert agent.act(None) == MetaParams(2.286, 1.5)
-    bo = tf.write(record("bo", 0.82, 0.78, trials=50), tmp_path / "bo.json")
+    bo = tw.write(record("bo", 0.82, 0.78, trials=50), tmp_path / "bo.json")
     assert tf.read(bo).reduced and BOAgent(tuned=str(bo)).act(None) == MetaParams(0.82, 0.78)
     raw = json.loads(bo.read_text())
     assert raw["protocol"]["reduced"] and raw["protocol"]["paper"] == {"iterations": 300, "trials_per_evaluation": 1000}
@@ -90,7 +92,7 @@ def test_malformed_tuned_files_are_refused_naming_the_file_and_field(tmp_path, e
 
 
 def test_a_tuned_file_of_another_dgbench_version_is_refused_unless_allowed(tmp_path):
-    path = tf.write(record(version="0.0.1"), tmp_path / "grid_search.json")
+    path = tw.write(record(version="0.0.1"), tmp_path / "grid_search.json")
     with pytest.raises(ValueError, match=r"tuned under dgbench 0.0.1.*this is dgbench .*allow_stale=true"):
         GridSearchAgent(tuned=str(path))
     assert GridSearchAgent(tuned=str(path), allow_stale=True).act(None) == MetaParams(2.0, 1.0)
@@ -99,17 +101,17 @@ def test_a_tuned_file_of_another_dgbench_version_is_refused_unless_allowed(tmp_p
 
 
 def test_a_small_run_does_not_replace_a_bigger_result_without_force(tmp_path):
-    path = tf.write(record(trials=2000), tmp_path / "grid_search.json")
+    path = tw.write(record(trials=2000), tmp_path / "grid_search.json")
     small = tf.Protocol(trials=2, values=2)
     with pytest.raises(tf.TunedFileError, match=r"128,000 trials.*--force"):
-        tf.check_replace(path, small)
-    tf.check_replace(path, small, force=True)
-    tf.check_replace(path, tf.Protocol(trials=3000, values=8))  # a bigger one may
+        tw.check_replace(path, small)
+    tw.check_replace(path, small, force=True)
+    tw.check_replace(path, tf.Protocol(trials=3000, values=8))  # a bigger one may
 
 
 def test_leaderboard_lines_name_the_protocol_and_missing_files(tmp_path):
-    grid = tf.write(record(trials=100), tmp_path / "grid_search.json")
-    lines = tf.leaderboard_lines({"grid_search": grid, "bo": tmp_path / "bo.json"})
+    grid = tw.write(record(trials=100), tmp_path / "grid_search.json")
+    lines = tuned_lines({"grid_search": grid, "bo": tmp_path / "bo.json"})
     text = "\n".join(lines)
     assert "reduced protocol: 8 x 8 values, 100 trials per pair (paper: 8 x 8 values, 2,000 trials per pair)" in text
     assert "`bo`: not tuned yet" in text and "bo.json" in text
@@ -195,7 +197,9 @@ def test_tiny_grid_writes_parquet_heatmaps_and_a_best_pair_the_agent_reads_and_r
     label = prepare_agent("fixed", {"look_ahead": "4", "time_budget": "2"}).label
     assert (tmp_path / "runs" / SETUP / f"{label}.parquet").exists()
     # the best-pair file, read by the agent
-    path = tf.write(grid_tuned(spec, result, tmp_path), tmp_path / "tuned" / "grid_search.json")
+    record_ = tw.tuned_record("grid_search", SETUP, result.best, grid_protocol(spec), spec.clock, grid_command(spec, tmp_path),
+                              result.summary_path)
+    path = tw.write(record_, tmp_path / "tuned" / "grid_search.json")
     record_ = tf.read(path, "grid_search")
     assert record_.reduced and record_.protocol == tf.Protocol(trials=1, values=2)
     assert record_.benchmark_version.endswith(f"dgbench-{__version__}") and "--values 2 --trials 1" in record_.command
@@ -212,7 +216,8 @@ def test_tiny_grid_writes_parquet_heatmaps_and_a_best_pair_the_agent_reads_and_r
 
 def test_bo_runs_resumes_by_replay_and_extends(quick_suite, tmp_path):
     from dgbench.tuning.bo import HISTORY_FILE, BOSpec, HistoryError, run_bo
-    from dgbench.tuning.bo import to_tuned as bo_tuned
+    from dgbench.tuning.bo import command as bo_command
+    from dgbench.tuning.bo import protocol as bo_protocol
 
     spec = BOSpec(SETUP, iterations=2, trials=1, seed=3, initial=1, scenarios_dir=str(quick_suite))
     first = run_bo(spec, tmp_path, workers=1)
@@ -229,8 +234,10 @@ def test_bo_runs_resumes_by_replay_and_extends(quick_suite, tmp_path):
     assert len(rows) == 3 and rows[:2] == history and {p.replayed for p in seen} == {2}
     assert longer.best.success_rate >= first.best.success_rate
     assert longer.plot_path == tmp_path / "bo_history.png" and longer.plot_path.read_bytes()[:4] == b"\x89PNG"
-    record_ = bo_tuned(dataclasses.replace(spec, iterations=3), longer, tmp_path)
-    path = tf.write(record_, tmp_path / "bo.json")
+    spec3 = dataclasses.replace(spec, iterations=3)
+    record_ = tw.tuned_record("bo", SETUP, longer.best, bo_protocol(spec3), spec.clock, bo_command(spec3, tmp_path),
+                              longer.history_path)
+    path = tw.write(record_, tmp_path / "bo.json")
     assert BOAgent(tuned=str(path)).act(None) == MetaParams(longer.best.look_ahead, longer.best.time_budget)
     assert tf.read(path).protocol == tf.Protocol(trials=1, iterations=3, seed=3, initial_design=1)
     with pytest.raises(HistoryError, match=r"seed = 3.*--seed 3"):
@@ -239,8 +246,8 @@ def test_bo_runs_resumes_by_replay_and_extends(quick_suite, tmp_path):
 
 def test_recorded_paths_are_relative_to_the_working_directory(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    assert tf.shown_path(tmp_path / "results" / "grid.parquet") == str(Path("results") / "grid.parquet")
-    assert tf.shown_path("/elsewhere/grid.parquet") == "/elsewhere/grid.parquet"
+    assert tw.shown_path(tmp_path / "results" / "grid.parquet") == str(Path("results") / "grid.parquet")
+    assert tw.shown_path("/elsewhere/grid.parquet") == "/elsewhere/grid.parquet"
 
 
 def test_smac_proposals_do_not_depend_on_this_processs_hash_seed(tmp_path):

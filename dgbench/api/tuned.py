@@ -20,8 +20,9 @@ Layout (``FORMAT`` = ``dgbench.tuned/1``)::
      "command": "dgbench tune grid …", "date": "2025-01-01T00:00:00Z", "summary": "path/of/the/summary.parquet"}
 
 It is part of the agent API: the agents read their pair with `tuned_pair` (the full
-validator, plus the version rule), `dgbench tune` writes with `write`. Standard library only,
-so that agents and scoring may import it without the simulator.
+validator, plus the version rule). `dgbench tune` writes the file (`dgbench.tuning.tuned_file`,
+from `Tuned.to_dict`, the layout beside its reader). Standard library only, so that agents and
+scoring may import it without the simulator.
 """
 
 from __future__ import annotations
@@ -168,27 +169,6 @@ def _method(method: str, where: object) -> str:
     return method
 
 
-def shown_path(path: str | os.PathLike) -> str:
-    """`path` as a tuned file records it: relative to the working directory when inside it
-    (a file shipped in the repository must not name one machine's folders), else as given."""
-    p = Path(path)
-    try:
-        return str(p.resolve().relative_to(Path.cwd().resolve()))
-    except ValueError:
-        return str(p)
-
-
-def write(tuned: Tuned, path: str | os.PathLike) -> Path:
-    """Writes the file atomically (a temporary sibling renamed into place)."""
-    path = Path(path)
-    _method(tuned.method, path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(tuned.to_dict(), indent=1) + "\n")
-    os.replace(tmp, path)
-    return path
-
-
 def _get(d: dict, key: str, path: Path, where: str = ""):
     if not isinstance(d, dict) or key not in d:
         raise TunedFileError(f"{path}: malformed tuned file: missing field '{where}{key}'")
@@ -289,42 +269,3 @@ def tuned_pair(method: str, path: str | os.PathLike | None = None, allow_stale: 
             f"{__version__}: re-tune with `{COMMANDS[method]}`, or pass --param allow_stale=true to run with the old "
             "pair anyway (its results are then labelled with allow_stale=true)")
     return t
-
-
-def check_replace(path: str | os.PathLike, protocol: Protocol, force: bool = False) -> None:
-    """Refuses to overwrite a tuned file made with more trials in all than `protocol` (a quick
-    test run must not replace a real result), unless `force`. Called before a run and again
-    before writing."""
-    path = Path(path)
-    if force or not path.exists():
-        return
-    try:
-        old = read(path)
-    except TunedFileError:
-        return  # a broken file may be replaced
-    if old.protocol.total_trials > protocol.total_trials:
-        raise TunedFileError(
-            f"{path} holds a result of {old.protocol.total_trials:,} trials ({protocol_text(old.method, old.protocol)}, "
-            f"{old.date}); this run has {protocol.total_trials:,}: pass --tuned elsewhere, or --force to replace it")
-
-
-def leaderboard_lines(paths: dict[str, Path] | None = None) -> list[str]:
-    """Markdown lines naming each tuned pair and its protocol (reduced or the paper's), for LEADERBOARD.md.
-
-    Missing files are said to be missing; nothing here raises for them.
-    """
-    paths = paths or {m: default_path(m) for m in METHODS}
-    out = ["Tuned fixed pairs (the `grid_search` and `bo` agents; `online_ik` and `online_reachability` "
-           "take their time budget from the grid search):", ""]
-    for method, path in paths.items():
-        try:
-            t = read(path, method)
-        except TunedFileError as e:  # the file's name relative to the package, not this machine's path
-            out.append(f"- `{method}`: not tuned yet ({str(e).replace(str(path), f'dgbench/data/tuned/{path.name}')})")
-            continue
-        o = t.objective
-        out.append(
-            f"- `{method}`: T_L = {t.look_ahead:g} s, T_T = {t.time_budget:g} s on `{t.setup}` "
-            f"(success rate {o.value:.3f} [{o.ci_low:.3f}, {o.ci_high:.3f}] over {o.n_trials:,} trials); "
-            f"{protocol_text(method, t.protocol)}; `{t.command}`, {t.date}, benchmark `{t.benchmark_version}`")
-    return out

@@ -21,7 +21,8 @@ from .app import _fail, console, err_console, main
               help="Also draw leaderboard.png beside the leaderboard (linked from it).")
 def score(results_dir, against, exclude_mismatched, leaderboard, plot) -> None:
     """Success rates (95% Wilson interval) and grasping times per setup and agent; LEADERBOARD.md."""
-    from ..results.score import load_paper_table, paired, render_paired, render_scores, write_leaderboard
+    from ..results.leaderboard import load_paper_table, write_leaderboard
+    from ..results.score import paired, render_paired, render_scores
 
     if leaderboard is None:  # never the repository's own leaderboard for another folder's results
         leaderboard = results_dir.parent / "LEADERBOARD.md" if results_dir.name == "results" else results_dir / "LEADERBOARD.md"
@@ -40,8 +41,8 @@ def score(results_dir, against, exclude_mismatched, leaderboard, plot) -> None:
     except ResultsError as e:
         _fail(str(e))
     render_scores(console, s)
-    from ..api.mc_record import leaderboard_lines as mc_lines
-    from ..api.tuned import leaderboard_lines
+    from ..api.tuned import METHODS, default_path
+    from ..learning.mc_record import leaderboard_notes
 
     pairs = None
     if against:
@@ -57,8 +58,8 @@ def score(results_dir, against, exclude_mismatched, leaderboard, plot) -> None:
     try:
         if plot and s.num_rows:
             figure = draw_leaderboard(s, leaderboard.parent / "leaderboard.png", paper)
-        write_leaderboard(leaderboard, s, paper, notes=[*leaderboard_lines(), "", *mc_lines()], figure=figure.name if figure else None,
-                          paired_table=pairs)
+        write_leaderboard(leaderboard, s, paper, tuned={m: default_path(m) for m in METHODS}, trained=leaderboard_notes(),
+                          figure=figure.name if figure else None, paired_table=pairs)
     except OSError as e:
         _fail(f"cannot write the leaderboard at {leaderboard} ({e.strerror or e}); pass --leaderboard elsewhere")
     wrote = ([str(results_dir / "scores.parquet")] if wrote_scores else []) + [str(leaderboard)]

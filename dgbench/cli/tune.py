@@ -26,7 +26,8 @@ def _tuned_default(method: str) -> Path:
 
 
 def _may_replace(path: Path, protocol, force: bool) -> None:
-    from ..api.tuned import TunedFileError, check_replace
+    from ..api.tuned import TunedFileError
+    from ..tuning.tuned_file import check_replace
 
     try:
         check_replace(path, protocol, force)
@@ -35,7 +36,8 @@ def _may_replace(path: Path, protocol, force: bool) -> None:
 
 
 def _write_tuned(record, path: Path, force: bool) -> None:
-    from ..api.tuned import protocol_text, write
+    from ..api.tuned import protocol_text
+    from ..tuning.tuned_file import write
 
     _may_replace(path, record.protocol, force)
     write(record, path)
@@ -71,7 +73,8 @@ def tune_grid(setup, values, trials, workers, out_dir, tuned_path, scenarios, fo
     """Evaluates values x values fixed pairs through the runner (resumable); parquet, heatmaps, best pair;
     with --refine, a finer grid around the best pair, re-using the stored neighbours."""
 
-    from ..tuning.grid import GridSpec, protocol, read_grid, run_grid, to_tuned
+    from ..tuning.grid import GridSpec, command, protocol, read_grid, run_grid
+    from ..tuning.tuned_file import tuned_record
 
     out_dir = out_dir or Path("results/tuning/grid") / setup
     centre = None
@@ -110,21 +113,22 @@ def tune_grid(setup, values, trials, workers, out_dir, tuned_path, scenarios, fo
             _fail(str(e))
     console.print(f"wrote {result.summary_path}, " + ", ".join(str(p) for p in result.heatmaps))
     _print_neighbours(out_dir / f"{spec.stem}_neighbours.parquet")
-    _write_tuned(to_tuned(spec, result, out_dir), tuned_path, force)
+    record = tuned_record("grid_search", spec.setup, result.best, protocol(spec), spec.clock, command(spec, out_dir),
+                          result.summary_path)
+    _write_tuned(record, tuned_path, force)
 
 
 def _print_neighbours(path: Path) -> None:
     import pyarrow.parquet as pq
 
     table = Table(title=f"the best pair against its neighbours, paired on the same trials ({path})")
-    for col in ("T_L", "T_T", "n", "neighbour", "best", "b", "c", "McNemar p"):
+    for col in ("T_L", "T_T", "n", "neighbour", "best", "only best succeeded", "only neighbour succeeded", "McNemar p"):
         table.add_column(col, justify="right")
     for r in pq.read_table(path).to_pylist():
         table.add_row(f"{r['look_ahead']:g}", f"{r['time_budget']:g}", str(r["n_trials"]), f"{r['success_rate']:.3f}",
                       f"{r['best_success_rate']:.3f}", str(r["b"]), str(r["c"]),
                       f"[bold]{r['mcnemar_p']:.3g}[/]" if r["mcnemar_p"] < 0.05 else f"{r['mcnemar_p']:.3g}")
     console.print(table)
-    console.print("[dim]b: trials the best pair grasped and the neighbour did not; c: the reverse[/]")
 
 
 @tune.command("bo")
@@ -144,13 +148,13 @@ def _print_neighbours(path: Path) -> None:
 def tune_bo(setup, iterations, trials, seed, initial, workers, out_dir, tuned_path, scenarios, force) -> None:
     """SMAC3 (random forest, expected improvement) over the action space; history, best pair (resumable)."""
 
-    from ..api.tuned import Protocol
-    from ..tuning.bo import BOSpec, run_bo, to_tuned
+    from ..tuning.bo import BOSpec, command, protocol, run_bo
+    from ..tuning.tuned_file import tuned_record
 
     spec = BOSpec(setup, iterations, trials, seed, initial, scenarios_dir=str(scenarios) if scenarios else None)
     out_dir = out_dir or Path("results/tuning/bo") / setup
     tuned_path = tuned_path or _tuned_default("bo")
-    _may_replace(tuned_path, Protocol(trials=trials, iterations=iterations), force)
+    _may_replace(tuned_path, protocol(spec), force)
     workers = workers or os.cpu_count() or 1
     console.print(f"[bold]BO (SMAC3)[/] on [bold]{setup}[/]: {iterations} iterations x {trials} trials, seed {seed}, "
                   f"{spec.initial_design} initial, {workers} workers, runs in {out_dir / 'runs'}")
@@ -173,4 +177,5 @@ def tune_bo(setup, iterations, trials, seed, initial, workers, out_dir, tuned_pa
             _fail(str(e))
         bar.update(it_task, completed=iterations)
     console.print(f"wrote {result.history_path}" + (f" and {result.plot_path}" if result.plot_path else ""))
-    _write_tuned(to_tuned(spec, result, out_dir), tuned_path, force)
+    record = tuned_record("bo", spec.setup, result.best, protocol(spec), spec.clock, command(spec, out_dir), result.history_path)
+    _write_tuned(record, tuned_path, force)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..api.mc_record import PAPER_EPISODES, PAPER_STD_EVERY, VARIANTS
+from .mc_record import PAPER_EPISODES, PAPER_STD_EVERY, VARIANTS
 from .mc_train import RUNNING, read_meta, seed_curves, seeds_text
 
 __all__ = ["PAPER_EPISODES", "plot_curves", "summarize", "variant_dirs"]

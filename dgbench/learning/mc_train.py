@@ -54,7 +54,7 @@ import numpy as np
 
 from .. import __version__
 from ..api import ACTION_HIGH, ACTION_LOW
-from ..api.mc_record import RECORD_NAME
+from .mc_record import RECORD_NAME
 
 VARIANTS = ("t", "l", "tl")
 INIT_MEANS = ("tuned", "centre")  # where the policy's action means start (TrainConfig.init_mean)
@@ -234,7 +234,7 @@ def read_meta(path: str | os.PathLike) -> dict:
 def _atomic_save(model, path: Path, meta: dict) -> None:
     import torch
 
-    from ..api.actor import ACTOR_FILE
+    from .actor import ACTOR_FILE
     from .ppo import actor_state
 
     tmp = path.with_name(path.name + ".tmp")
@@ -276,7 +276,7 @@ def export_actor(checkpoint: str | os.PathLike, out: str | os.PathLike, note: di
     """A slim copy of a checkpoint for shipping (the actor's plain state dict and the dgbench
     record, without SB3's policy, critic and optimizer); ``note`` is added to the record
     (e.g. where it came from). The mc agents read it like the full checkpoint."""
-    from ..api.actor import ACTOR_FILE
+    from .actor import ACTOR_FILE
 
     shipped = (ACTOR_FILE, META_NAME)  # what an agent reads: the actor's plain weights and the record
     src, out = Path(checkpoint), Path(out)

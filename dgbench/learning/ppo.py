@@ -38,7 +38,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
 from torch import nn
 
-from ..api.actor import HIDDEN, Actor, LstmFc
+from .actor import HIDDEN, Actor, LstmFc
 
 GAMMA = 0.95  # paper
 STD_START, STD_STEP, STD_END, STD_EVERY = 1.0, 0.05, 0.05, 5000  # paper: -0.05 per 5,000 episodes
@@ -76,7 +76,7 @@ class LstmExtractor(nn.Module):
 
 
 def actor_state(policy: "McPolicy") -> dict:
-    """The policy's actor as a plain `dgbench.api.actor.Actor` state dict (what the agents load)."""
+    """The policy's actor as a plain `dgbench.learning.actor.Actor` state dict (what the agents load)."""
     actor = Actor(policy.action_net.out_features)
     actor.body.load_state_dict(policy.mlp_extractor.actor.state_dict())
     actor.mean.load_state_dict(policy.action_net.state_dict())

@@ -1,4 +1,4 @@
-"""Scoring: success rates with intervals, paired comparisons, LEADERBOARD.md, rich tables.
+"""Scoring: success rates with intervals, paired comparisons, rich tables (LEADERBOARD.md: `leaderboard`).
 
 Reads only the result files (pyarrow, numpy, scipy): scoring never needs the simulator.
 
@@ -13,7 +13,8 @@ Statistics, and why:
   Newcombe's (1998) hybrid score interval for paired proportions (his method 10: the Wilson
   intervals of both rates combined with the continuity-corrected correlation phi), which,
   unlike the Wald interval on the discordant pairs, stays inside [-1, 1] and behaves at small
-  counts; and McNemar's exact test, a two-sided binomial test of b against b + c at 1/2.
+  counts; and McNemar's exact test, a two-sided binomial test of b against b + c at 1/2 (b: the
+  common trials only the agent succeeded on, c: only the reference; tables name them so).
 
 Scores never mix benchmark versions: within one setup every run must carry the same version
 (or, when asked, the minority versions are excluded and listed in the table's metadata).
@@ -25,7 +26,6 @@ import json
 import math
 import os
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from types import MappingProxyType
 
@@ -47,7 +47,6 @@ from .store import (
     read_table,
     trial_files,
     write_parquet,
-    write_text,
 )
 
 Z95 = float(stats.norm.ppf(0.975))
@@ -65,7 +64,6 @@ PAPER_NAMES = MappingProxyType({
 })
 SCORES_FILE = "scores.parquet"
 EXCLUDED_KEY = b"dgbench.excluded"
-PAPER_HEADING = "## Paper (Jia et al.), their simulator — reference only, not comparable"
 
 
 class VersionMismatchError(ResultsError):
@@ -406,22 +404,7 @@ def paired(results_dir: str | os.PathLike, against: str, exclude_mismatched: boo
     return pa.Table.from_pylist(rows, schema=PAIRED_SCHEMA)
 
 
-# ---------------------------------------------------------------- LEADERBOARD.md
-
-
-def load_paper_table() -> dict:
-    """The paper's results table, shipped as package data (reference only)."""
-    return json.loads(resources.files("dgbench").joinpath("data/paper_table1.json").read_text())
-
-
-def _rate(x: float | None, lo: float | None, hi: float | None) -> str:
-    return "—" if x is None else f"{x:.3f} [{lo:.3f}, {hi:.3f}]"
-
-
-def _time(mean: float | None, std: float | None) -> str:
-    if mean is None:
-        return "—"
-    return f"{mean:.2f} ± {std:.2f}" if std is not None else f"{mean:.2f}"
+# ---------------------------------------------------------------- rich tables
 
 
 def _agents_in_order(agents) -> list[str]:
@@ -432,158 +415,14 @@ def _setups_in_order(setups) -> list[str]:
     return list(PAPER_SETUPS) + sorted(set(setups) - set(PAPER_SETUPS))
 
 
-def _grid(header: list[str], rows: list[list[str]]) -> list[str]:
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + [":---:"] * (len(header) - 1)) + "|"]
-    return lines + ["| " + " | ".join(r) + " |" for r in rows]
+def _rate(x: float | None, lo: float | None, hi: float | None) -> str:
+    return "—" if x is None else f"{x:.3f} [{lo:.3f}, {hi:.3f}]"
 
 
-def _title(setup: str) -> str:
-    return f"{SETUP_TITLES[setup]} (`{setup}`)" if setup in SETUP_TITLES else f"`{setup}`"
-
-
-def _ours(scores: pa.Table) -> list[str]:
-    rows = scores.to_pylist()
-    cells = {(r["setup"], r["agent"]): r for r in rows}
-    setups = _setups_in_order(r["setup"] for r in rows)
-    header = ["Agent"]
-    for s in setups:
-        header += [f"{_title(s)}<br>success rate [95% CI]", f"{_title(s)}<br>grasping time (s)"]
-    body = []
-    for agent in _agents_in_order(r["agent"] for r in rows):
-        line = [f"`{agent}`"]
-        for s in setups:
-            r = cells.get((s, agent))
-            if r is None:
-                line += ["—", "—"]
-                continue
-            mark = "" if r["complete"] else " †"
-            line += [_rate(r["success_rate"], r["ci_low"], r["ci_high"]) + mark + f"<br>n = {r['n_trials']}",
-                     _time(r["grasp_time_mean"], r["grasp_time_std"])]
-        body.append(line)
-    return _grid(header, body)
-
-
-def _versions(scores: pa.Table) -> list[str]:
-    rows = scores.to_pylist()
-    versions = sorted({r["benchmark_version"] or "unknown" for r in rows})
-    clocks = sorted({r["clock"] or "unknown" for r in rows})
-    if len(versions) == 1:
-        out = [f"Benchmark version: `{versions[0]}`."]
-    else:
-        out = ["Benchmark version per setup (never mixed within a setup):", ""]
-        for s in _setups_in_order(r["setup"] for r in rows):
-            vs = sorted({r["benchmark_version"] or "unknown" for r in rows if r["setup"] == s})
-            if vs:
-                out.append(f"- `{s}`: `{vs[0]}`")
-        out.append("")
-    suites = [_suite_text(s, sorted({r["benchmark_version"] or "" for r in rows if r["setup"] == s}))
-              for s in _setups_in_order(r["setup"] for r in rows)]
-    out += ["Suites: " + "; ".join(t for t in suites if t) + "."] if any(suites) else []
-    if len(clocks) == 1:
-        out.append(f"Clock: `{clocks[0]}`.")
-    else:
-        out.append("Clocks differ between runs: " + ", ".join(
-            f"`{r['setup']}/{r['agent']}` {r['clock']}" for r in rows) + ".")
-    return out
-
-
-def _paper(paper_table: dict) -> list[str]:
-    by = {(r["setup"], r["agent"]): r for r in paper_table["rows"]}
-    agents = _agents_in_order(r["agent"] for r in paper_table["rows"])
-    setups = [s for s in _setups_in_order(r["setup"] for r in paper_table["rows"]) if any(k[0] == s for k in by)]
-    header = ["Method"]
-    for s in setups:
-        header += [f"{_title(s)}<br>success rate", f"{_title(s)}<br>grasping time (s)"]
-    body = []
-    for a in agents:
-        line = [f"{PAPER_NAMES.get(a, a)} (`{a}`)"]
-        for s in setups:
-            r = by.get((s, a))
-            line += ["—", "—"] if r is None else [
-                f"{r['success_rate']:.3f}", f"{r['grasp_time_mean_s']:.2f} ± {r['grasp_time_std_s']:#.4g}"]
-        body.append(line)
-    out = [
-        PAPER_HEADING, "",
-        f"Source: {paper_table.get('source', 'the paper')}. "
-        f"Each cell is over {paper_table.get('trials_per_cell', '?')} trials in the authors' own simulator and "
-        "pipeline; the numbers are shown for orientation only and cannot be compared with the table above.",
-    ]
-    if paper_table.get("note"):
-        out += ["", f"> {paper_table['note']}"]
-    out += [""] + _grid(header, body)
-    pairs = paper_table.get("paper_fixed_pairs") or {}
-    if pairs:
-        out += ["", "The paper's tuned fixed meta-parameters: " + "; ".join(
-            f"`{a}` T_L = {p['look_ahead_s']} s, T_T = {p['time_budget_s']} s" for a, p in pairs.items()) + "."]
-    return out
-
-
-def leaderboard_markdown(scores: pa.Table, paper_table: dict | None = None, notes: list[str] | None = None,
-                         figure: str | None = None, paired_table: pa.Table | None = None) -> str:
-    """LEADERBOARD.md: dgbench's scores shaped like the paper's table, the ``figure`` (a path
-    relative to the file) if given, the paired comparisons (``paired_table``, `paired`) if
-    given, ``notes`` (markdown lines, e.g. the tuning protocols), then the paper's own numbers."""
-    out = [
-        "<!-- Generated by `dgbench score` from scores.parquet. Do not edit by hand: rerun `dgbench score`. -->",
-        "",
-        "# dgbench leaderboard",
-        "",
-        "_Generated by `dgbench score`; do not edit this file by hand._",
-        "",
-    ]
-    if scores.num_rows == 0:
-        out += ["No results yet."]
-    else:
-        out += _versions(scores) + [""] + _ours(scores) + [""]
-        out += [
-            "Success rate: successes over all trials of the run (errors count as failures), with the 95 % "
-            "Wilson score interval; n: the trials scored (the first n of the setup's frozen trials). Grasping time: mean ± sample standard deviation over **successful trials "
-            "only**. — : no results.",
-        ]
-        if figure:
-            out += ["", f"![Success rate and grasping time per setup and agent]({figure})"]
-        incomplete = [r for r in scores.to_pylist() if not r["complete"]]
-        if incomplete:
-            out += ["", "† Incomplete runs (not yet comparable):", ""]
-            for r in incomplete:
-                expected = r["n_expected"] if r["n_expected"] is not None else "unknown (no run.json)"
-                out.append(f"- `{r['setup']}/{r['agent']}`: {r['n_trials']} of {expected} trials")
-    if paired_table is not None and paired_table.num_rows:
-        out += [""] + _paired_markdown(paired_table)
-    excluded = excluded_files(scores)
-    if excluded:
-        out += ["", "Excluded for a mismatched benchmark version:", ""] + [f"- `{p}`" for p in excluded]
-    if notes:
-        out += [""] + list(notes)
-    if paper_table is not None:
-        out += ["", ""] + _paper(paper_table)
-    return "\n".join(out) + "\n"
-
-
-def _paired_markdown(paired_table: pa.Table) -> list[str]:
-    rows = paired_table.to_pylist()
-    against = rows[0]["against"]
-    out = [f"## Paired comparisons against `{against}`", "",
-           f"On the trials both ran: the difference in success rate with its 95 % Newcombe paired interval; b: trials "
-           f"only the agent grasped, c: only `{against}`; McNemar's exact test (p < 0.05 in bold).", ""]
-    out += _grid(["setup", "agent", "n", "agent", against, "difference [95% CI]", "b", "c", "p"], [
-        [_title(r["setup"]), f"`{r['agent']}`", str(r["n_common"]), f"{r['success_rate']:.3f}",
-         f"{r['success_rate_against']:.3f}", f"{r['difference']:+.3f} [{r['ci_low']:+.3f}, {r['ci_high']:+.3f}]",
-         str(r["b"]), str(r["c"]), f"**{r['mcnemar_p']:.3g}**" if r["mcnemar_p"] < 0.05 else f"{r['mcnemar_p']:.3g}"]
-        for r in rows])
-    return out
-
-
-def write_leaderboard(path: str | os.PathLike, scores: pa.Table, paper_table: dict | None = None,
-                      notes: list[str] | None = None, figure: str | None = None,
-                      paired_table: pa.Table | None = None) -> str:
-    """Write LEADERBOARD.md atomically and return its text."""
-    text = leaderboard_markdown(scores, paper_table, notes, figure, paired_table)
-    write_text(text, Path(path))
-    return text
-
-
-# ---------------------------------------------------------------- rich tables
+def _time(mean: float | None, std: float | None) -> str:
+    if mean is None:
+        return "—"
+    return f"{mean:.2f} ± {std:.2f}" if std is not None else f"{mean:.2f}"
 
 
 def render_scores(console, scores: pa.Table) -> None:
@@ -619,7 +458,8 @@ def render_paired(console, paired_table: pa.Table) -> None:
     rows = paired_table.to_pylist()
     against = rows[0]["against"] if rows else "?"
     table = Table(title=f"paired comparison against {against} (common trials)")
-    for col in ("setup", "agent", "n", "agent rate", f"{against} rate", "difference [95% CI]", "b", "c", "McNemar p"):
+    for col in ("setup", "agent", "n", "agent rate", f"{against} rate", "difference [95% CI]", "only agent succeeded",
+                f"only {against} succeeded", "McNemar p"):
         table.add_column(col, justify="left" if col in ("setup", "agent") else "right")
     for r in rows:
         if r["n_common"]:

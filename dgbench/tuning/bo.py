@@ -388,24 +388,15 @@ def _score_of(row: dict) -> PairScore:
 
 def command(spec: BOSpec, out_dir: str | os.PathLike) -> str:
     """The command that reproduces (or resumes) this optimisation."""
-    from ..api.tuned import shown_path
+    from .tuned_file import shown_path
 
     scen = f" --scenarios {spec.scenarios_dir}" if spec.scenarios_dir else ""
     return (f"dgbench tune bo --setup {spec.setup} --iterations {spec.iterations} --trials {spec.trials} "
             f"--seed {spec.seed} --initial {spec.initial_design} --out {shown_path(out_dir)}{scen}")
 
 
-def to_tuned(spec: BOSpec, result: BOResult, out_dir: str | os.PathLike):
-    """The tuned-file record of a finished optimisation (`dgbench.api.tuned`)."""
-    from .. import __version__
-    from ..api.tuned import Objective, Protocol, Tuned, shown_path
+def protocol(spec: BOSpec):
+    """The tuned file's protocol record of this optimisation."""
+    from ..api.tuned import Protocol
 
-    b = result.best
-    return Tuned(
-        method="bo", setup=spec.setup, look_ahead=b.look_ahead, time_budget=b.time_budget,
-        objective=Objective(b.success_rate, b.ci_low, b.ci_high, b.n_trials, b.grasp_time_mean, b.grasp_time_std),
-        protocol=Protocol(trials=spec.trials, iterations=spec.iterations, seed=spec.seed,
-                          initial_design=spec.initial_design),
-        benchmark_version=b.benchmark_version, dgbench_version=__version__, clock=spec.clock,
-        command=command(spec, out_dir), summary=shown_path(result.history_path),
-    )
+    return Protocol(trials=spec.trials, iterations=spec.iterations, seed=spec.seed, initial_design=spec.initial_design)

@@ -33,7 +33,7 @@ import pyarrow.parquet as pq
 
 from ..api import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE
 from ..plugins import prepare_agent
-from ..results.score import wilson_interval
+from ..results.score import SCORE_SCHEMA, wilson_interval
 from ..results.store import OUTCOMES, ResultStore, read_table, write_parquet
 from ..runner import LocalPool, RunProgress, RunSpec, TrialOutput, benchmark_version, run
 
@@ -203,27 +203,19 @@ class GridResult:
     heatmaps: list[Path]
 
 
-GRID_SCHEMA = pa.schema(
-    [
-        pa.field("setup", pa.string(), False),
-        pa.field("look_ahead", pa.float64(), False, {"doc": "T_L (s)"}),
-        pa.field("time_budget", pa.float64(), False, {"doc": "T_T (s)"}),
-        pa.field("agent", pa.string(), False, {"doc": "the fixed agent's label: the run's file name"}),
-        pa.field("n_trials", pa.int64(), False, {"doc": "the first n trials of the setup"}),
-        pa.field("success_rate", pa.float64(), False, {"doc": "n_success / n_trials (errors count as failures)"}),
-        pa.field("ci_low", pa.float64(), False, {"doc": "95% Wilson score interval, lower end"}),
-        pa.field("ci_high", pa.float64(), False, {"doc": "95% Wilson score interval, upper end"}),
-        pa.field("grasp_time_mean", pa.float64(), True, {"doc": "s, over successful trials only"}),
-        pa.field("grasp_time_std", pa.float64(), True, {"doc": "s, sample std (ddof=1) over successful trials"}),
-    ]
-    + [pa.field(f"n_{o}", pa.int64(), False, {"doc": f"trials with outcome {o}"}) for o in OUTCOMES]
-    + [
-        pa.field("best", pa.bool_(), False, {"doc": "the pair chosen (highest success rate; ties: shorter grasp time)"}),
-        pa.field("benchmark_version", pa.string(), False),
-        pa.field("clock", pa.string(), False),
-        pa.field("trials_file", pa.string(), False, {"doc": "the runner's trial file of this pair"}),
-    ]
-)
+def _grid_schema() -> pa.Schema:
+    """A pair's row is the score of its run (`SCORE_SCHEMA`'s columns, which define them), less
+    what a pair never lacks (the expected count, completeness), with the pair and the choice."""
+    score = {f.name: f for f in SCORE_SCHEMA}
+    pair = [pa.field("look_ahead", pa.float64(), False, {"doc": "T_L (s)"}),
+            pa.field("time_budget", pa.float64(), False, {"doc": "T_T (s)"})]
+    chosen = pa.field("best", pa.bool_(), False, {"doc": "the pair chosen (highest success rate; ties: shorter grasp time)"})
+    scores = [score[n] for n in SCORE_SCHEMA.names if n not in ("setup", "n_expected", "complete", *_LAST)]
+    return pa.schema([score["setup"], *pair, *scores, chosen, *(score[n] for n in _LAST)])
+
+
+_LAST = ("benchmark_version", "clock", "trials_file")
+GRID_SCHEMA = _grid_schema()
 
 
 def scores_table(setup: str, scores: list[PairScore], chosen: PairScore | None) -> pa.Table:
@@ -373,7 +365,7 @@ def draw_heatmaps(table: pa.Table, spec: GridSpec, out_dir: Path) -> list[Path]:
 
 def command(spec: GridSpec, out_dir: str | os.PathLike) -> str:
     """The command that reproduces (or resumes) this grid."""
-    from ..api.tuned import shown_path
+    from .tuned_file import shown_path
 
     scen = f" --scenarios {spec.scenarios_dir}" if spec.scenarios_dir else ""
     refine = "" if spec.centre is None else f" --refine --fine {spec.fine}"
@@ -390,17 +382,3 @@ def protocol(spec: GridSpec):
     coarse = set(GridSpec(values=spec.values).pairs())
     new = [p for p in spec.pairs() if p not in coarse]
     return Protocol(trials=spec.trials, values=spec.values, refine_values=spec.fine, refine_pairs=len(new))
-
-
-def to_tuned(spec: GridSpec, result: GridResult, out_dir: str | os.PathLike):
-    """The tuned-file record of a finished grid (`dgbench.api.tuned`)."""
-    from .. import __version__
-    from ..api.tuned import Objective, Tuned, shown_path
-
-    b = result.best
-    return Tuned(
-        method="grid_search", setup=spec.setup, look_ahead=b.look_ahead, time_budget=b.time_budget,
-        objective=Objective(b.success_rate, b.ci_low, b.ci_high, b.n_trials, b.grasp_time_mean, b.grasp_time_std),
-        protocol=protocol(spec), benchmark_version=b.benchmark_version,
-        dgbench_version=__version__, clock=spec.clock, command=command(spec, out_dir), summary=shown_path(result.summary_path),
-    )

@@ -5,8 +5,9 @@ package's ``data/mc/<variant>.zip``) is a zip holding the actor's weights and ``
 the variant, its controls and fixed value, the schedule (``std_every``), where the policy
 started (``init_mean``, ``mean_init``), episodes, steps, seed,
 the running success rate, the command and commit that trained it and the dgbench version. The
-``mc_*`` agents load the weights (`agents/mc.py`); the leaderboard names what is shipped from
-here, with the schedule beside the paper's.
+``mc_*`` agents load the weights (`agents/mc.py`, with `dgbench.learning.actor`); the
+leaderboard names what is shipped from here, with the schedule beside the paper's. Standard
+library only: the agents, ``dgbench list-agents`` and ``dgbench score`` read it without torch.
 """
 
 from __future__ import annotations
@@ -60,38 +61,26 @@ def start_text(record: dict) -> str:
     return f"{fixed}; {start}" if fixed else start
 
 
-def leaderboard_lines(paths: dict[str, Path] | None = None) -> list[str]:
-    """Markdown lines naming each shipped meta-controller, its training and schedule, for LEADERBOARD.md."""
+def leaderboard_notes(paths: dict[str, Path] | None = None):
+    """What LEADERBOARD.md says of each shipped meta-controller (`dgbench.results.leaderboard`
+    writes it): its record and how it was trained, or why there is none. Nothing here raises
+    for a missing or broken file."""
+    from ..results.leaderboard import TrainedNote
+
     paths = paths or {v: shipped_path(v) for v in VARIANTS}
-    out = ["Trained meta-controllers (what the `mc_*` agents load by default):", ""]
+    notes = {}
     for variant, path in paths.items():
-        name = f"dgbench/data/mc/{Path(path).name}"
+        name = f"dgbench/data/mc/{Path(path).name}"  # the package's name of it, not this machine's path
         if not Path(path).exists():
-            out.append(f"- `mc_{variant}`: not shipped yet ({name})")
+            notes[variant] = TrainedNote(name, problem="not shipped yet")
             continue
         try:
             r = read_record(path)
         except ValueError as e:
-            out.append(f"- `mc_{variant}`: {str(e).replace(str(path), name)}")
+            notes[variant] = TrainedNote(name, problem=str(e).replace(str(path), name))
             continue
-        success = r.get("running_success")
-        parts = [f"{int(r.get('episodes', 0)):,} episodes on `{r.get('setup', '?')}`", schedule_text(r), start_text(r),
-                 f"seed {r.get('seed', '?')}"]
-        if success is not None:
-            parts.append(f"running success {float(success):.3f} over its last 1,000 training episodes")
-        if r.get("cpu_seconds") is not None:
-            since = int(r.get("cpu_seconds_from_episode", 0))
-            parts.append(f"{float(r['cpu_seconds']) / 3600:.1f} core-hours" + (f" (from episode {since:,})" if since else ""))
-        if r.get("command"):
-            parts.append(f"`{r['command']}`")
-        if r.get("commit"):
-            parts.append(f"commit {str(r['commit'])[:10]}")
-        if r.get("benchmark_version"):
-            parts.append(f"benchmark `{r['benchmark_version']}`")
-        elif r.get("dgbench_version"):
-            parts.append(f"dgbench {r['dgbench_version']}")
-        out.append(f"- `mc_{variant}` ({name}): " + "; ".join(parts))
-    return out
+        notes[variant] = TrainedNote(name, r, schedule_text(r), start_text(r))
+    return notes
 
 
-__all__ = ["PAPER_EPISODES", "PAPER_STD_EVERY", "RECORD_NAME", "leaderboard_lines", "read_record", "schedule_text", "shipped_path", "start_text"]
+__all__ = ["PAPER_EPISODES", "PAPER_STD_EVERY", "RECORD_NAME", "leaderboard_notes", "read_record", "schedule_text", "shipped_path", "start_text"]

@@ -4,8 +4,9 @@ mean layer of the action distribution.
 
 Training builds its policy from `LstmFc` and exports an `Actor`'s plain state dict
 (``actor.pt`` inside a checkpoint, `dgbench.learning.ppo.actor_state`); the ``mc_*`` agents load
-exactly that. Needs torch (``pip install 'dgbench[learning]'``), so ``dgbench.api`` does not
-import this module.
+exactly that, and so import this module and `dgbench.learning.mc_record` (the checkpoint's
+record), the only ones of dgbench beside its agent API that they may (pyproject's import
+contract). Needs torch (``pip install 'dgbench[learning]'``).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .observation import HISTORY, OBS_DIM
+from ..api.observation import HISTORY, OBS_DIM
 
 HIDDEN = 64  # LSTM hidden size and the FC layer after it (paper)
 ACTOR_FILE = "actor.pt"  # the exported actor's member in a checkpoint zip
