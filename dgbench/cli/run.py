@@ -8,7 +8,6 @@ from collections import Counter
 from pathlib import Path
 
 import click
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
 from ..isolation.host import Limits
@@ -16,6 +15,7 @@ from ..pipeline.clock import DEFAULT_PROFILE, PROFILES
 from ..scenario.format import ScenarioError
 from ..scenario.setups import SETUPS
 from .app import _fail, console, err_console, main
+from .progress import progress_bar
 
 
 @main.command()
@@ -199,14 +199,13 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
         _fail(problem)
     _warn_numerics()
     t0 = time.perf_counter()
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
-                  TimeElapsedColumn(), TimeRemainingColumn(), console=console) as bar:
-        task = bar.add_task(setup, total=n, rate="")
+    with progress_bar() as bar:
+        task = bar.add_task(setup, total=n, info="")
 
         def on_result(out, prog):
             ran = prog.done - prog.resumed
             per_s = ran / max(time.perf_counter() - t0, 1e-9)  # all workers together (the whole cluster under Ray)
-            bar.update(task, completed=prog.done, rate=f"success {prog.successes}/{ran} ({prog.successes / max(ran, 1):.1%}), "
+            bar.update(task, completed=prog.done, info=f"success {prog.successes}/{ran} ({prog.successes / max(ran, 1):.1%}), "
                                                         f"errors {prog.errors}, {per_s:.2f} episodes/s")
 
         try:

@@ -8,12 +8,12 @@ from collections import Counter
 from pathlib import Path
 
 import click
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
 from ..scenario.format import ScenarioError
 from ..scenario.setups import SETUPS, SUITE_SEED
 from .app import _fail, console, main
+from .progress import progress_bar
 
 
 @main.command("list-scenarios")
@@ -71,7 +71,7 @@ def make_scenarios(setups, seed, out_dir, trials, workers, check) -> None:
     setups = list(setups) or list(SETUPS)
     totals = {s: trials or SETUPS[s].n_trials for s in setups}
     t0 = time.perf_counter()
-    with Progress(TextColumn("{task.description:>20}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(), console=console) as bar:
+    with progress_bar(width=20, info=False) as bar:
         tasks = {s: bar.add_task(s, total=totals[s]) for s in setups}
         outcomes = build_suites(setups, out_dir, seed, trials, workers, check, lambda s, n: bar.advance(tasks[s], n))
     table = Table(title=f"{'checked' if check else 'built'} in {time.perf_counter() - t0:.0f} s")

@@ -6,12 +6,12 @@ import os
 from pathlib import Path
 
 import click
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
 from ..scenario.format import ScenarioError
 from ..scenario.setups import SETUPS
 from .app import _fail, console, main
+from .progress import progress_bar
 
 
 @main.group()
@@ -24,8 +24,7 @@ def _run_sweep(points, trials, workers, out_dir) -> None:
     from ..sweeps import run_points
 
     workers = workers or os.cpu_count() or 1
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
-                  TimeElapsedColumn(), TimeRemainingColumn(), console=console) as bar:
+    with progress_bar() as bar:
         task = bar.add_task("point", total=trials, info="")
 
         def on_progress(p):

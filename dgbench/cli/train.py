@@ -5,10 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
 from .app import _fail, console, main
+from .progress import progress_bar
 
 
 @main.group()
@@ -40,8 +40,7 @@ def train_predictor(seed, epochs, trajectories, out, checkpoints, resume) -> Non
                f"--trajectories {config.train.trajectories_per_kind} --out {out}")
     console.print(f"[bold]pose predictor[/]: {config.train.n_histories:,} training histories x {config.train.horizons_per_history} horizons, "
                   f"{config.epochs} epochs, seed {seed}, checkpoints in {checkpoints}")
-    with Progress(TextColumn("{task.description:>10}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
-                  TimeElapsedColumn(), TimeRemainingColumn(), console=console) as bar:
+    with progress_bar(width=10) as bar:
         data_task = bar.add_task("data", total=None, info="")
         step_task = bar.add_task("training", total=None, info="")
 

@@ -6,12 +6,12 @@ import os
 from pathlib import Path
 
 import click
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
 from ..scenario.format import ScenarioError
 from ..scenario.setups import SETUPS
 from .app import _fail, console, main
+from .progress import progress_bar
 
 
 @main.group()
@@ -95,8 +95,7 @@ def tune_grid(setup, values, trials, workers, out_dir, tuned_path, scenarios, fo
     stage = "" if centre is None else f" (second stage, around T_L={centre[0]:g} s, T_T={centre[1]:g} s)"
     console.print(f"[bold]grid search[/]{stage} on [bold]{setup}[/]: {n} pairs x {trials} trials, {workers} workers, "
                   f"runs in {out_dir / 'runs'}")
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
-                  TimeElapsedColumn(), TimeRemainingColumn(), console=console) as bar:
+    with progress_bar() as bar:
         all_task = bar.add_task("all pairs", total=n * trials, info="")
         pair_task = bar.add_task("pair", total=trials, info="")
 
@@ -158,8 +157,7 @@ def tune_bo(setup, iterations, trials, seed, initial, workers, out_dir, tuned_pa
     workers = workers or os.cpu_count() or 1
     console.print(f"[bold]BO (SMAC3)[/] on [bold]{setup}[/]: {iterations} iterations x {trials} trials, seed {seed}, "
                   f"{spec.initial_design} initial, {workers} workers, runs in {out_dir / 'runs'}")
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
-                  TimeElapsedColumn(), TimeRemainingColumn(), console=console) as bar:
+    with progress_bar() as bar:
         it_task = bar.add_task("iterations", total=iterations, info="")
         trial_task = bar.add_task("evaluation", total=trials, info="")
 
