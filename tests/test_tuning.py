@@ -26,6 +26,7 @@ from dgbench.tuning.grid import (
     neighbour_tests,
     run_grid,
     scores_table,
+    shown_path,
 )
 from dgbench.tuning.grid import command as grid_command
 from dgbench.tuning.grid import protocol as grid_protocol
@@ -246,8 +247,8 @@ def test_bo_runs_resumes_by_replay_and_extends(quick_suite, tmp_path):
 
 def test_recorded_paths_are_relative_to_the_working_directory(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    assert tw.shown_path(tmp_path / "results" / "grid.parquet") == str(Path("results") / "grid.parquet")
-    assert tw.shown_path("/elsewhere/grid.parquet") == "/elsewhere/grid.parquet"
+    assert shown_path(tmp_path / "results" / "grid.parquet") == str(Path("results") / "grid.parquet")
+    assert shown_path("/elsewhere/grid.parquet") == "/elsewhere/grid.parquet"
 
 
 def test_smac_proposals_do_not_depend_on_this_processs_hash_seed(tmp_path):

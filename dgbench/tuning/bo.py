@@ -39,7 +39,7 @@ import pyarrow as pa
 from ..api import LOOK_AHEAD_RANGE, TIME_BUDGET_RANGE
 from ..results.store import read_table, write_parquet
 from ..runner import RunProgress
-from .grid import PairScore, best, evaluate_pair, pair_run_spec, suite_version
+from .grid import PairScore, best, evaluate_pair, pair_run_spec, shown_path, suite_version
 
 HISTORY_FILE = "history.parquet"
 HISTORY_PLOT = "bo_history.png"
@@ -388,8 +388,6 @@ def _score_of(row: dict) -> PairScore:
 
 def command(spec: BOSpec, out_dir: str | os.PathLike) -> str:
     """The command that reproduces (or resumes) this optimisation."""
-    from .tuned_file import shown_path
-
     scen = f" --scenarios {spec.scenarios_dir}" if spec.scenarios_dir else ""
     return (f"dgbench tune bo --setup {spec.setup} --iterations {spec.iterations} --trials {spec.trials} "
             f"--seed {spec.seed} --initial {spec.initial_design} --out {shown_path(out_dir)}{scen}")

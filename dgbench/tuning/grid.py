@@ -363,10 +363,18 @@ def draw_heatmaps(table: pa.Table, spec: GridSpec, out_dir: Path) -> list[Path]:
     return paths
 
 
+def shown_path(path: str | os.PathLike) -> str:
+    """`path` as a tuned file records it: relative to the working directory when inside it
+    (a file shipped in the repository must not name one machine's folders), else as given."""
+    p = Path(path)
+    try:
+        return str(p.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(p)
+
+
 def command(spec: GridSpec, out_dir: str | os.PathLike) -> str:
     """The command that reproduces (or resumes) this grid."""
-    from .tuned_file import shown_path
-
     scen = f" --scenarios {spec.scenarios_dir}" if spec.scenarios_dir else ""
     refine = "" if spec.centre is None else f" --refine --fine {spec.fine}"
     return (f"dgbench tune grid --setup {spec.setup} --values {spec.values} --trials {spec.trials}{refine} "

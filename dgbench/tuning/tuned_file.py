@@ -13,7 +13,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..api.tuned import Objective, Protocol, Tuned, TunedFileError, _method, protocol_text, read
-from .grid import PairScore
+from .grid import PairScore, shown_path
 
 
 def tuned_record(method: str, setup: str, best: PairScore, protocol: Protocol, clock: str, command: str,
@@ -27,16 +27,6 @@ def tuned_record(method: str, setup: str, best: PairScore, protocol: Protocol, c
         protocol=protocol, benchmark_version=b.benchmark_version, dgbench_version=__version__, clock=clock,
         command=command, summary=shown_path(summary),
     )
-
-
-def shown_path(path: str | os.PathLike) -> str:
-    """`path` as a tuned file records it: relative to the working directory when inside it
-    (a file shipped in the repository must not name one machine's folders), else as given."""
-    p = Path(path)
-    try:
-        return str(p.resolve().relative_to(Path.cwd().resolve()))
-    except ValueError:
-        return str(p)
 
 
 def write(tuned: Tuned, path: str | os.PathLike) -> Path:
