@@ -19,6 +19,8 @@ SUITES_IN_WHEEL = Path("dgbench", "suites")
 
 class BuildWithSuites(build_py):
     def run(self):
+        if not self.editable_mode and Path(self.build_lib).is_dir():
+            shutil.rmtree(self.build_lib)  # a module deleted from the tree must not ship from a stale build/lib
         super().run()
         if self.editable_mode:
             return
