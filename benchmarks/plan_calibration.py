@@ -1,7 +1,7 @@
 """Whole-plan calibration: a Python BiRRT written the paper's way against dgbench's charged planner.
 
 The ``paper`` cost profile charges each collision check a constant calibrated on the
-reference check (:mod:`dgbench.pipeline.reference`). Whether that holds for whole plans is a
+reference check (:mod:`dgbench.calibration.reference`). Whether that holds for whole plans is a
 separate question: dgbench's planner (OMPL's RRTConnect, endpoint-first bisection edge checks,
 remembered vertices, greedy shortcutting) may need more or fewer checks than a plain Python
 BiRRT, and the reference pays Python's own overhead between checks. This benchmark answers it
@@ -181,7 +181,7 @@ def evaluate(problems, cache_file: Path, console, budget_clock: str = "wall") ->
     """Both planners on each problem not yet in any cache file; one JSON line per problem."""
     from dgbench.collision.planning_scene import PlanningScene
     from dgbench.pipeline.motion_planner import plan, seed_ompl
-    from dgbench.pipeline.reference import ReferenceChecker, birrt
+    from dgbench.calibration.reference import ReferenceChecker, birrt
 
     done = {row["index"] for row in read_cache(cache_file.parent)}
     todo = [pr for pr in problems if pr["index"] not in done]

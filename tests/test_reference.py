@@ -1,4 +1,4 @@
-"""The reference implementations (dgbench.pipeline.reference): the check answers what the
+"""The reference implementations (dgbench.calibration.reference): the check answers what the
 planning scene answers, the reference BiRRT's paths are valid at its resolution, and the
 calibration functions time something."""
 
@@ -11,9 +11,9 @@ import pytest
 
 from dgbench.collision.planning_scene import PlanningScene
 from dgbench.kinematics import JOINT_LOWER, JOINT_UPPER
-from dgbench.pipeline import reference
+from dgbench.calibration import reference
 from dgbench.pipeline.motion_planner import RESOLUTION
-from dgbench.pipeline.reference import ReferenceChecker, Timing, birrt
+from dgbench.calibration.reference import ReferenceChecker, Timing, birrt
 from dgbench.scenario.suites import load_setup
 
 

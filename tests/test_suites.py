@@ -167,5 +167,5 @@ def test_frozen_suites_are_gzipped_and_headers_read_alone(tmp_path):
 
 @pytest.mark.slow
 def test_whole_suites_regenerate_byte_for_byte(tmp_path):
-    outcomes = build_suites(ALL, scenarios_dir(), check_only=True, workers=2)
+    outcomes = build_suites(ALL, scenarios_dir(), RobotClearance, check_only=True, workers=2)
     assert {o.setup: o.status for o in outcomes} == {s: "identical" for s in ALL}

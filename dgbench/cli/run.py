@@ -27,7 +27,7 @@ def calibrate(setup, reference) -> None:
     if reference:
         _calibrate_reference(setup)
         return
-    from ..pipeline.calibration import calibrate as measure
+    from ..calibration.fast_profile import calibrate as measure
 
     table = Table(title="fast cost profile: dgbench's own implementations measured here vs the frozen constants")
     for col in ("operation", "measured µs", "frozen µs", "ratio"):
@@ -42,8 +42,8 @@ def calibrate(setup, reference) -> None:
 
 
 def _calibrate_reference(setup: str) -> None:
+    from ..calibration.reference import reference_calibration
     from ..pipeline.clock import PROFILES
-    from ..pipeline.reference import reference_calibration
 
     paper, fast = PROFILES["paper"], PROFILES["fast"]
     with console.status(f"timing the reference implementations on {setup}'s first 5 trials (about a minute)"):
@@ -60,7 +60,7 @@ def _calibrate_reference(setup: str) -> None:
     console.print("[dim]median and p10-p90: wall time; CPU: the median of the thread's CPU time (on a loaded machine the "
                   "wall time includes waiting for a core). The profiles' constants are frozen (part of the benchmark "
                   "version); these timings show how far this machine and load are from the paper profile's calibration "
-                  "(dgbench/pipeline/reference.py)[/]")
+                  "(dgbench/calibration/reference.py)[/]")
 
 
 @main.command("list-agents")

@@ -63,6 +63,7 @@ def make_scenarios(setups, seed, out_dir, trials, workers, check) -> None:
     """Regenerates the frozen suites from their seeds, or writes a new suite elsewhere."""
     from ..scenario.generate import build_suites
     from ..scenario.suites import scenarios_dir
+    from ..sim.clearance import RobotClearance
 
     frozen = scenarios_dir()
     out_dir = out_dir or frozen
@@ -73,7 +74,7 @@ def make_scenarios(setups, seed, out_dir, trials, workers, check) -> None:
     t0 = time.perf_counter()
     with Progress(TextColumn("{task.description:>20}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(), console=console) as bar:
         tasks = {s: bar.add_task(s, total=totals[s]) for s in setups}
-        outcomes = build_suites(setups, out_dir, seed, trials, workers, check, lambda s, n: bar.advance(tasks[s], n))
+        outcomes = build_suites(setups, out_dir, RobotClearance, seed, trials, workers, check, lambda s, n: bar.advance(tasks[s], n))
     table = Table(title=f"{'checked' if check else 'built'} in {time.perf_counter() - t0:.0f} s")
     for col in ("setup", "trials", "checksum", "status", "file"):
         table.add_column(col)

@@ -204,7 +204,7 @@ class TorchPredictor:
     def __init__(self, weights: MLPWeights):
         import torch
 
-        from .predictor_train import PosePredictorNet
+        from ..pipeline.predictor_net import PosePredictorNet
 
         torch.set_num_threads(1)
         self.torch = torch

@@ -1,4 +1,5 @@
-"""Training the learned pose predictor: the torch network, the loop, checkpoints and export.
+"""Training the learned pose predictor: the loop, checkpoints and export (the torch network is
+`dgbench.pipeline.predictor_net`).
 
 The network is the paper's: a fully connected encoder from the history to a 128-d feature,
 the horizon appended, a fully connected head to the pose (`learned_predictor` documents the
@@ -34,9 +35,9 @@ from typing import Callable
 
 import numpy as np
 import torch
-from torch import nn
 
-from ..pipeline.learned_predictor import FEATURE_DIM, FORMAT, HORIZON_UNIT, N_INPUTS, OUT_UNIT, MLPWeights
+from ..pipeline.learned_predictor import FORMAT, OUT_UNIT, MLPWeights
+from ..pipeline.predictor_net import PosePredictorNet
 from ..seeding import derive_seed
 from .predictor_data import DataSpec, PredictorData, generate, make_batch
 
@@ -63,39 +64,6 @@ class TrainConfig:
 
     def to_json(self) -> dict:
         return asdict(self)
-
-
-class PosePredictorNet(nn.Module):
-    """Encoder (history -> 128-d feature) and head (feature + horizon -> pose), SiLU between."""
-
-    def __init__(self, hidden: int = 128):
-        super().__init__()
-        self.encoder = nn.Sequential(nn.Linear(N_INPUTS, hidden), nn.SiLU(), nn.Linear(hidden, FEATURE_DIM), nn.SiLU())
-        self.head = nn.Sequential(nn.Linear(FEATURE_DIM + 1, hidden), nn.SiLU(), nn.Linear(hidden, hidden), nn.SiLU(),
-                                  nn.Linear(hidden, 3))
-
-    def forward(self, x: torch.Tensor, horizon: torch.Tensor) -> torch.Tensor:
-        """(B, N_INPUTS), (B, K) s -> (B, K, 3): the encoder once per history, the head per horizon."""
-        f = self.encoder(x)
-        B, K = horizon.shape
-        z = torch.cat([f[:, None, :].expand(B, K, FEATURE_DIM), (horizon / HORIZON_UNIT)[..., None]], dim=-1)
-        return self.head(z)
-
-    def to_weights(self, meta: dict) -> MLPWeights:
-        def layers(seq):
-            return tuple((m.weight.detach().cpu().numpy().astype(np.float32).copy(), m.bias.detach().cpu().numpy().astype(np.float32).copy())
-                         for m in seq if isinstance(m, nn.Linear))
-
-        return MLPWeights(layers(self.encoder), layers(self.head), meta)
-
-    @classmethod
-    def from_weights(cls, w: MLPWeights) -> "PosePredictorNet":
-        net = cls(hidden=w.encoder[0][0].shape[0])
-        linears = [m for m in list(net.encoder) + list(net.head) if isinstance(m, nn.Linear)]
-        for m, (wt, b) in zip(linears, w.encoder + w.head):
-            m.weight.data = torch.from_numpy(wt.copy())
-            m.bias.data = torch.from_numpy(b.copy())
-        return net
 
 
 def loss_terms(out: torch.Tensor, y: torch.Tensor, weight: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:

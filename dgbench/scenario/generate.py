@@ -2,7 +2,8 @@
 
 Trial k of a suite depends only on (setup, suite seed, k), so trials are generated in chunks in
 any order by any number of processes, then assembled in order: the bytes do not depend on the
-worker count.
+worker count. The checker comes from the caller (`dgbench make-scenarios` passes the simulator's
+`dgbench.sim.clearance.RobotClearance`): scenarios sit below the simulator and never import it.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from typing import Callable
 from ..seeding import eval_seed
 from . import format as scenario_format
 from .format import Scenario
-from .setups import SETUPS, SUITE_SEED, generate_trial
+from .setups import SETUPS, SUITE_SEED, RobotChecker, generate_trial
 
 CHUNK = 50
 
@@ -30,18 +31,12 @@ class SuiteOutcome:
     status: str  # written | identical | differs | missing
 
 
-def _checker_factory():
-    from ..sim.clearance import RobotClearance
-
-    return RobotClearance()
-
-
 _WORKER_CHECKER = None  # one per worker process, built by the pool initialiser
 
 
-def _init_worker() -> None:
+def _init_worker(checker_factory: Callable[[], RobotChecker]) -> None:
     global _WORKER_CHECKER
-    _WORKER_CHECKER = _checker_factory()
+    _WORKER_CHECKER = checker_factory()
 
 
 def _chunk(setup: str, suite_seed: int, start: int, stop: int):
@@ -52,6 +47,7 @@ def _chunk(setup: str, suite_seed: int, start: int, stop: int):
 def build_suites(
     setups: list[str],
     out_dir: Path,
+    checker_factory: Callable[[], RobotChecker],
     suite_seed: int = SUITE_SEED,
     n_trials: int | None = None,
     workers: int | None = None,
@@ -59,13 +55,14 @@ def build_suites(
     on_progress: Callable[[str, int], None] | None = None,
 ) -> list[SuiteOutcome]:
     """Generates the setups' suites; writes them to `out_dir`, or with `check_only` compares them
-    with the files already there, text for text."""
+    with the files already there, text for text. Each worker process calls `checker_factory`
+    (picklable: a class or a module-level function) once for its robot checker."""
     workers = workers or os.cpu_count() or 1
     counts = {s: SETUPS[s].n_trials if n_trials is None else n_trials for s in setups}
     jobs = [(s, suite_seed, a, min(a + CHUNK, counts[s])) for s in setups for a in range(0, counts[s], CHUNK)]
     parts: dict[str, dict[int, list]] = {s: {} for s in setups}
     outcomes = []
-    with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker) as pool:
+    with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker, initargs=(checker_factory,)) as pool:
         futures = [pool.submit(_chunk, *j) for j in jobs]
         for f in futures:
             setup, start, trials = f.result()

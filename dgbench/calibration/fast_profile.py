@@ -16,10 +16,10 @@ import numpy as np
 
 from .. import kinematics
 from ..collision.planning_scene import PlanningScene
+from ..pipeline.clock import PROFILES
+from ..pipeline.learned_predictor import default_predictor
+from ..pipeline.perception import Perception
 from ..scenario.suites import load_setup
-from .clock import PROFILES
-from .learned_predictor import default_predictor
-from .perception import Perception
 
 
 @dataclass(frozen=True)

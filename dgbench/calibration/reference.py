@@ -18,7 +18,7 @@ and times it. Nothing here is used by an episode: it exists to calibrate, and to
   (tests/test_reference.py holds them together).
 - Reference BiRRT (:func:`birrt`): OMPL's RRTConnect written in plain Python over that check:
   uniform samples in [-pi, pi]^6, nearest neighbour by joint-space Euclidean distance,
-  extension step :data:`~.motion_planner.RANGE` (0.5 rad, dgbench's planner's), the other tree
+  extension step :data:`~dgbench.pipeline.motion_planner.RANGE` (0.5 rad, dgbench's planner's), the other tree
   then connects greedily towards the new vertex (RRTConnect's goal bias), trees alternate.
   An edge a -> b is checked at ``a + (b - a) k / n``, k = 1..n, ``n = ceil(max_j |b_j - a_j| /
   0.05)``, in order from a, so that no joint moves more than 0.05 rad between checks.
@@ -28,12 +28,12 @@ and times it. Nothing here is used by an episode: it exists to calibrate, and to
   reset the arm to the answer and compare the TCP's forward kinematics with the target
   (5 mm, 0.05 rad).
 - Predictor call (:func:`measure_predictor`): the learned predictor's MLP
-  (``dgbench/data/predictor_mlp.npz``, the network of :mod:`.learned_predictor`) in torch:
+  (``dgbench/data/predictor_mlp.npz``, the network of :mod:`dgbench.pipeline.learned_predictor`) in torch:
   the history's features (the same numpy function the pipeline uses), one forward pass for one
   history and one look-ahead, the output decoded to a pose.
 - Agent decision (:func:`measure_agent_decision`): the paper's actor (LSTM 64 over the 5
   stacked iterations, FC 64 + tanh, a linear mean; paper Sec. "Learning a Meta-controller",
-  :class:`dgbench.learning.ppo.LstmFc`) in torch, one forward pass, batch of 1, from the
+  :class:`dgbench.api.actor.LstmFc`) in torch, one forward pass, batch of 1, from the
   observation's flat array (``FLAT_DIM`` = 565) to the two meta-parameters.
 - Grasp-planning overhead (:func:`measure_grasp_planning`): :meth:`GraspPlanner.plan` on
   real grasp-planning questions with its IK solves and collision checks replaced by stubs
@@ -86,10 +86,10 @@ import numpy as np
 import pybullet as p
 
 from ..kinematics import JOINT_LOWER, JOINT_UPPER
+from ..pipeline.motion_planner import RANGE, RESOLUTION
 from ..scenario.obstacle import Obstacle
 from ..sim.bodies import create_obstacle
 from ..sim.robot import Robot
-from .motion_planner import RANGE, RESOLUTION
 
 IK_POSITION_TOLERANCE = 5e-3  # m: the accept test of a numerical IK answer
 IK_ANGLE_TOLERANCE = 0.05  # rad
@@ -371,12 +371,12 @@ def trial_problems(setup: str = "blocks_3_6", trials: int = 5, per_trial: int = 
     from ..collision.planning_scene import PlanningScene
     from ..geometry import yaw_quat
     from ..kinematics import fk
+    from ..pipeline.clock import Clock
+    from ..pipeline.grasp_planner import GraspPlanner
     from ..scenario.grasps import load_grasps
     from ..scenario.setups import CONVEYOR_TOP
     from ..scenario.suites import load_setup
     from ..scenario.trajectory import Trajectory
-    from .clock import Clock
-    from .grasp_planner import GraspPlanner
 
     grasps = load_grasps()
     out = []
@@ -439,7 +439,7 @@ def measure_ik(questions: Sequence["GraspQuestion"], iterations: int = IK_ITERAT
     most ``iterations`` iterations (PyBullet's default is 20; residual threshold 1e-4).
     """
     from ..geometry import matrix_to_quat
-    from .grasp_planner import PRE_GRASP_DISTANCE, backed_off, grasp_matrix, pose_matrix
+    from ..pipeline.grasp_planner import PRE_GRASP_DISTANCE, backed_off, grasp_matrix, pose_matrix
 
     cases = []
     for qn in questions:
@@ -477,7 +477,7 @@ def measure_ik(questions: Sequence["GraspQuestion"], iterations: int = IK_ITERAT
 
 
 def _pose_history(seed: int = 0):
-    from .perception import Perception
+    from ..pipeline.perception import Perception
 
     perception = Perception(np.random.default_rng(seed))
     for k in range(192):
@@ -494,8 +494,8 @@ def measure_predictor(n: int = 500, seed: int = 0) -> dict[str, Timing]:
     """
     import torch
 
-    from ..learning.predictor_train import PosePredictorNet
-    from .learned_predictor import MLPWeights, decode_outputs, history_features, right_aligned, shipped_weights_path
+    from ..pipeline.learned_predictor import MLPWeights, decode_outputs, history_features, right_aligned, shipped_weights_path
+    from ..pipeline.predictor_net import PosePredictorNet
 
     net = PosePredictorNet.from_weights(MLPWeights.load(shipped_weights_path())).eval()
     history = _pose_history(seed)
@@ -526,7 +526,7 @@ def measure_agent_decision(n: int = 500, seed: int = 0) -> Timing:
     from torch import nn
 
     from ..api import FLAT_DIM
-    from ..learning.ppo import HIDDEN, LstmFc
+    from ..api.actor import HIDDEN, LstmFc
 
     torch.manual_seed(seed)
     actor, mean = LstmFc().eval(), nn.Linear(HIDDEN, 2).eval()
@@ -564,12 +564,12 @@ def grasp_questions(setup: str = "blocks_3_6", trials: int = 5, per_trial: int =
     from ..collision.planning_scene import PlanningScene
     from ..geometry import yaw_quat
     from ..kinematics import fk
+    from ..pipeline.clock import Clock
+    from ..pipeline.grasp_planner import GraspPlanner
     from ..scenario.grasps import load_grasps
     from ..scenario.setups import CONVEYOR_TOP
     from ..scenario.suites import load_setup
     from ..scenario.trajectory import Trajectory
-    from .clock import Clock
-    from .grasp_planner import GraspPlanner
 
     grasps = load_grasps()
     out = []
@@ -609,8 +609,8 @@ def measure_grasp_planning(questions: Sequence[GraspQuestion], repeats: int = 3)
     planner's own bookkeeping. Each question is replayed ``repeats`` times and the last is
     kept (the first warms caches).
     """
-    from .clock import Clock
-    from .grasp_planner import GraspPlanner
+    from ..pipeline.clock import Clock
+    from ..pipeline.grasp_planner import GraspPlanner
 
     times, cpu = [], []
     for qn in questions:
