@@ -179,9 +179,9 @@ def load_problems(path: Path) -> tuple[list[dict], dict]:
 
 def evaluate(problems, cache_file: Path, console, budget_clock: str = "wall") -> None:
     """Both planners on each problem not yet in any cache file; one JSON line per problem."""
+    from dgbench.calibration.reference import ReferenceChecker, birrt
     from dgbench.collision.planning_scene import PlanningScene
     from dgbench.pipeline.motion_planner import plan, seed_ompl
-    from dgbench.calibration.reference import ReferenceChecker, birrt
 
     done = {row["index"] for row in read_cache(cache_file.parent)}
     todo = [pr for pr in problems if pr["index"] not in done]

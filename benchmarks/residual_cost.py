@@ -1,11 +1,11 @@
 """What the planning scene pays for a configuration the compiled certificates leave undecided:
 the kernel's own record of what is left (``BroadPhase.residual``, production) against the numpy
-broad phase that gave the residual before (``tests/broad_phase_reference.py``), and what PyBullet
+broad phase that gave the residual before (``dgbench/calibration/broad_phase_numpy.py``), and what PyBullet
 then tests for each (``PlanningScene._decided``).
 
 Configurations: IK solutions near each setup's first-trial obstacles (inflated as the episode
 plans), the configurations on edges from HOME to them, and configurations near the contacts
-along edges between them, as the broad-phase tests draw them; only those the kernel leaves
+along edges between them, as the broad-phase tests draw them (``dgbench.calibration.near_contact``); only those the kernel leaves
 undecided count. Both paths answer every one of them with
 ``Robot.in_collision``'s answer (any difference is reported: there must be none). The machine is
 shared: the two are timed in alternation on chunks of the same configurations, best of
@@ -18,22 +18,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import dgbench  # noqa: F401  first: it pins the numerics before numpy loads (dgbench/numerics.py)
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 CHUNK = 50
 
 
 def main() -> None:
     import numpy as np
-    from broad_phase_reference import NumpyBroadPhase
-    from collision_checks import _time as _best  # best of `repeat` timings of fn over qs
-    from test_broad_phase import _boundary, _near_obstacles
+    from collision_checks import _time as _best  # beside this script: best of `repeat` timings of fn over qs
 
+    from dgbench.calibration.broad_phase_numpy import NumpyBroadPhase
+    from dgbench.calibration.near_contact import near_contacts, near_obstacles
     from dgbench.collision.broad_phase import Residual
     from dgbench.collision.planning_scene import PlanningScene
     from dgbench.collision.sphere_kernel import UNDECIDED
@@ -52,8 +49,8 @@ def main() -> None:
         for setup in args.setups:
             scene.set_obstacles(inflated(load_setup(setup).trials[0].obstacles, PLANNING_MARGIN))
             b, ref, bodies = scene.broad_phase, NumpyBroadPhase(scene.broad_phase), scene.obstacle_ids
-            near = _near_obstacles(scene, scene.obstacles, rng, args.configs)
-            drawn = np.concatenate([near, _boundary(scene, near, rng, args.configs // 10)])
+            near = near_obstacles(scene, scene.obstacles, rng, args.configs)
+            drawn = np.concatenate([near, near_contacts(scene, near, rng, args.configs // 10)])
             qs = [q for q in drawn if b.classify(q) == UNDECIDED]
             mine, theirs = [b.residual(q) for q in qs], [ref.check(q) for q in qs]
             want = [not scene.robot.in_collision(q, bodies) for q in qs]

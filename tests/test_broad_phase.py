@@ -8,13 +8,13 @@ import math
 import numpy as np
 import pybullet as p
 import pytest
-from broad_phase_reference import NumpyBroadPhase, obstacle_rows_numpy
 from kinematics_reference import link_frames
 
 from dgbench import kinematics as K
+from dgbench.calibration.broad_phase_numpy import NumpyBroadPhase, obstacle_rows_numpy
+from dgbench.calibration.near_contact import HOME, near_contacts, near_obstacles
 from dgbench.collision import broad_phase as bp
 from dgbench.collision.planning_scene import PlanningScene
-from dgbench.pipeline import motion_planner as mp
 from dgbench.pipeline.episode import PLANNING_MARGIN, inflated
 from dgbench.scenario.suites import load_setup
 from dgbench.sim.robot import _collision_vertices
@@ -49,7 +49,6 @@ def _sphere_centres(b: bp.BroadPhase, q) -> np.ndarray:
     return np.array(out)
 
 SETUPS = ("blocks_3_6", "blocks_7_9", "household", "cluttered_household")
-HOME = np.array([0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0])
 
 
 @pytest.fixture(scope="module")
@@ -87,56 +86,6 @@ def _agree(scene: PlanningScene, qs: np.ndarray) -> tuple[int, int]:
     new = np.array([scene.is_valid(q) for q in qs])
     assert scene.checks - before == len(qs)  # one check per call, as before
     return int((old != new).sum()), int(old.sum())
-
-
-def _near_obstacles(scene: PlanningScene, obstacles, rng, n: int) -> np.ndarray:
-    """IK solutions (with joint noise) of tcp poses up to 10 cm off the obstacles' boxes,
-    and the configurations on edges from the start pose to them."""
-    out = []
-    while len(out) < n:
-        o = obstacles[rng.integers(len(obstacles))]
-        R = np.array(p.getMatrixFromQuaternion(o.orientation)).reshape(3, 3)
-        local = rng.uniform(-0.5, 0.5, 3) * np.asarray(o.size)
-        axis = rng.integers(3)
-        local[axis] = math.copysign(o.size[axis] / 2 + rng.uniform(0.0, 0.1), rng.normal())
-        T = np.eye(4)
-        T[:3, :3] = _random_rotation(rng)
-        T[:3, 3] = np.asarray(o.position) + R @ local
-        for q in K.ik(T):
-            out.append(K.wrap(q + rng.normal(0.0, 0.03, 6)))
-            out.extend(mp.edge_configurations(HOME, q, 0.2)[::2])
-    return np.clip(np.array(out[:n]), -math.pi, math.pi)
-
-
-def _random_rotation(rng) -> np.ndarray:
-    q = rng.normal(size=4)
-    return np.array(p.getMatrixFromQuaternion((q / np.linalg.norm(q)).tolist())).reshape(3, 3)
-
-
-def _boundary(scene: PlanningScene, qs: np.ndarray, rng, n_edges: int) -> np.ndarray:
-    """Configurations within 1e-4 rad of where the old path's answer changes along edges
-    between random pairs of qs (contacts with obstacles, the arm itself, the ground), and
-    0.002 to 0.05 rad from there along the edge (millimetres to centimetres from contact,
-    where the broad phase's margins decide)."""
-    bodies = scene.obstacle_ids
-    valid = lambda q: not scene.robot.in_collision(q, bodies)  # noqa: E731
-    out = []
-    for _ in range(n_edges):
-        a, b = qs[rng.integers(len(qs))], qs[rng.integers(len(qs))]
-        ts = np.linspace(0.0, 1.0, 12)
-        answers = [valid(a + t * (b - a)) for t in ts]
-        for i in np.flatnonzero(np.diff(answers)):
-            lo, hi = ts[i], ts[i + 1]
-            for _ in range(14):
-                mid = 0.5 * (lo + hi)
-                if valid(a + mid * (b - a)) == answers[i]:
-                    lo = mid
-                else:
-                    hi = mid
-            out += [a + lo * (b - a), a + hi * (b - a)]
-            step = (b - a) / max(np.abs(b - a).max(), 1e-9)  # 1 rad on the joint that moves most
-            out += [np.clip(a + lo * (b - a) + d * step, -math.pi, math.pi) for d in (-0.05, -0.02, -0.01, -0.005, -0.002, 0.002, 0.005, 0.01, 0.02, 0.05)]
-    return np.array(out).reshape(-1, 6)
 
 
 # --------------------------------------------------------------------------- geometry
@@ -282,8 +231,8 @@ def test_checks_answer_as_pybullet_in_the_suites(scene, setup):
     for obstacles, n in ((trial.obstacles, 450), (inflated(trial.obstacles, PLANNING_MARGIN), 800)):
         scene.set_obstacles(obstacles)
         random = rng.uniform(-math.pi, math.pi, (n, 6))
-        near = _near_obstacles(scene, obstacles, rng, n)
-        boundary = _boundary(scene, np.concatenate([random[:100], near]), rng, 40)
+        near = near_obstacles(scene, obstacles, rng, n)
+        boundary = near_contacts(scene, np.concatenate([random[:100], near]), rng, 40)
         for qs in (random, near, boundary):
             differ, valid = _agree(scene, qs)
             assert differ == 0
@@ -310,8 +259,8 @@ def test_the_kernels_residual_is_within_the_numpy_references(scene):
     for setup in ("blocks_7_9", "cluttered_household"):
         scene.set_obstacles(inflated(load_setup(setup).trials[0].obstacles, PLANNING_MARGIN))
         b, ref, bodies = scene.broad_phase, NumpyBroadPhase(scene.broad_phase), scene.obstacle_ids
-        near = _near_obstacles(scene, scene.obstacles, rng, 600)
-        qs = np.concatenate([near, _boundary(scene, near[:200], rng, 20)])
+        near = near_obstacles(scene, scene.obstacles, rng, 600)
+        qs = np.concatenate([near, near_contacts(scene, near[:200], rng, 20)])
         for q in qs:
             if b.classify(q) != UNDECIDED:
                 continue
@@ -340,8 +289,8 @@ def test_the_recording_checks_answer_as_residual_and_leave_the_record_clean(scen
     rng = np.random.default_rng(5)
     scene.set_obstacles(inflated(load_setup("cluttered_household").trials[0].obstacles, PLANNING_MARGIN))
     b = scene.broad_phase
-    near = _near_obstacles(scene, scene.obstacles, rng, 300)
-    qs = np.concatenate([near, _boundary(scene, near[:100], rng, 20)])
+    near = near_obstacles(scene, scene.obstacles, rng, 300)
+    qs = np.concatenate([near, near_contacts(scene, near[:100], rng, 20)])
     qs = qs[(np.abs(qs) <= JOINT_UPPER).all(axis=1)]
     kinds = set()
     for q in qs:
@@ -371,7 +320,7 @@ def test_deferred_obstacles_get_bodies_only_when_tested_and_answer_alike(scene):
     rng = np.random.default_rng(8)
     base = inflated(load_setup("cluttered_household").trials[0].obstacles, PLANNING_MARGIN)
     scene.set_obstacles(base)
-    near = _near_obstacles(scene, base, rng, 120)
+    near = near_obstacles(scene, base, rng, 120)
     created = 0
     for k in range(6):  # each "iteration": sizes perturbed, so no body can be reused
         perceived = [type(o)(o.shape, o.position, o.orientation, tuple(x * (1 + 0.01 * (k + 1)) for x in o.size),
@@ -390,7 +339,7 @@ def test_checks_answer_as_pybullet_with_the_gripper_closed(scene):
     rng = np.random.default_rng(7)
     try:
         scene.set_gripper_angle(0.6)
-        qs = np.concatenate([rng.uniform(-math.pi, math.pi, (300, 6)), _near_obstacles(scene, scene.obstacles, rng, 300)])
+        qs = np.concatenate([rng.uniform(-math.pi, math.pi, (300, 6)), near_obstacles(scene, scene.obstacles, rng, 300)])
         assert _agree(scene, qs)[0] == 0
     finally:
         scene.set_gripper_angle(0.0)

@@ -8,7 +8,7 @@ configurations and, for the others, record which of the robot's tests could stil
 contact (:meth:`BroadPhase.residual`), so that the planning scene asks PyBullet only those:
 the answer is the same boolean, since a test is left out only when it certainly finds
 nothing. (The earlier numpy test of the same spheres and planes is the tests' reference:
-``tests/broad_phase_reference.py``.)
+``dgbench/calibration/broad_phase_numpy.py``.)
 
 Geometry. PyBullet's shape of a robot link is the convex hull of its collision vertices (a
 box for the pads) grown by the link's collision margin, 1 mm on every link. A link is

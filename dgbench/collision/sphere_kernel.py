@@ -4,7 +4,7 @@ certainly colliding, and if neither, what is left for PyBullet?
 First the quick tests of :class:`~.broad_phase.BroadPhase`'s geometry: no obstacle sphere
 within its radius of an obstacle's box or the ground, the upper arm, forearm and wrist_1
 above the base's top (their support tables), and no self-pair spheres overlapping. In numpy
-(the tests' reference, ``tests/broad_phase_reference.py``) they cost about 40 us a
+(the tests' reference, ``dgbench/calibration/broad_phase_numpy.py``) they cost about 40 us a
 configuration (dozens of small array operations); here they are one compiled loop nest with
 early exits, about a microsecond, and a conservative certificate either way.
 

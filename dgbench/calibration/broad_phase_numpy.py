@@ -5,7 +5,8 @@ left for PyBullet: `BroadPhase.residual`). This is the earlier numpy path, the s
 planes and ground test without the kernel's support planes, vertices and GJK: every
 configuration the kernel leaves undecided it leaves undecided too, with at least the kernel's
 residual (test_broad_phase holds the two to that), and the tests read its intermediate
-geometry (frames, sphere centres, lowest heights).
+geometry (frames, sphere centres, lowest heights). Here, not in tests/, because
+``benchmarks/residual_cost.py`` measures the kernel against it too; nothing of a run imports it.
 """
 
 from __future__ import annotations
@@ -14,8 +15,8 @@ import math
 
 import numpy as np
 
-from dgbench.collision import broad_phase as bp
-from dgbench.kinematics import HALF_PI, chain
+from ..collision import broad_phase as bp
+from ..kinematics import HALF_PI, chain
 
 
 def _reduce_or(near: np.ndarray, starts: np.ndarray) -> np.ndarray:
