@@ -3,13 +3,16 @@
 #
 # Each step is a dgbench command that carries on where a killed run stopped. Run a step from a
 # git worktree of a fixed commit, so that edits on main never change the code under it; its
-# outputs go to main's results/ (and tuned files to main's dgbench/data/tuned/), and
-# `commit` (run now and then, or by `watch`) commits the small ones there:
+# outputs go to main's results/ (and tuned files to main's dgbench/data/tuned/). The script
+# commits nothing: `pending` (run now and then) packs the runs in progress and prints what
+# there is to commit, and the commands that would commit it:
 #
-#   git -C "$MAIN" worktree add /work/wt/run HEAD && cd /work/wt/run
-#   MAIN=/work/main benchmarks/campaign.sh refine bo       # steps in order
-#   MAIN=/work/main benchmarks/campaign.sh watch &         # commit finished outputs every 10 min
+#   git worktree add ../run HEAD && cd ../run              # from the main checkout
+#   benchmarks/campaign.sh refine bo                       # steps in order
+#   benchmarks/campaign.sh pending                         # what to commit in main, and how
 #
+# MAIN (the main checkout, where outputs go) defaults to the first worktree git lists, the one
+# this worktree was made from; WORKERS defaults to 2.
 # Steps (each needs the ones before it where noted; a worktree made before a tuned file was
 # committed does not see it: make a new worktree after `grid`, `refine` and `bo`):
 #   grid        8 x 8 fixed pairs x 200 trials on blocks_3_6          (12,800 episodes)
@@ -21,6 +24,7 @@
 #   fig5        around the tuned pair on blocks_3_6 and cluttered_household, 300 trials a point
 #   score       LEADERBOARD.md and its figure
 #   status      trials stored per run (table and mc table) and training's episodes; changes nothing
+#   pending     packs the runs in progress and prints the outputs main has to commit (commits nothing)
 # The trained meta-controllers (the issue "Trained meta-controllers at 0.3.0"), started at the grid
 # search's tuned pair (dgbench train mc's default --init-mean tuned), with a compressed std
 # schedule (STD_EVERY episodes per 0.05 step, default 500: 15,000 episodes, 2.6 h on 2 cores each):
@@ -29,9 +33,10 @@
 #   mc_table    mc_tl, mc_t, mc_l (or MC_AGENTS) x 4 setups x 2,000 trials (needs export, from a worktree made after it,
 #               so that the agents load the shipped checkpoints by default and their names carry no path)
 #   (benchmarks/ship_and_eval.sh VARIANT EPISODES chains the last three for one variant: it waits for
-#   its training, commits it, exports from a fresh worktree, then evaluates from another.)
+#   its training, exports it, then evaluates from a fresh worktree, stopping where main has something
+#   to commit first.)
 set -euo pipefail
-MAIN=${MAIN:?set MAIN to the main checkout (outputs go there)}
+MAIN=${MAIN:-$(git worktree list --porcelain | awk 'NR == 1 { print $2 }')}  # the main checkout: outputs go there
 W=${WORKERS:-2}
 HERE=$(pwd)
 if [ "$(realpath "$HERE")" = "$(realpath "$MAIN")" ]; then
@@ -151,66 +156,48 @@ PY
   )
 }
 
-commit() {
+pending() {
   # Only the small outputs: trial tables, run records, summaries, figures, tuned files.
   cd "$MAIN"
   local paths=()
   for p in results docs dgbench/data/tuned dgbench/data/mc LEADERBOARD.md leaderboard.png; do
-    [ -e "$p" ] && paths+=("$p")  # one missing path would make git add (and so the commit) do nothing
+    [ -e "$p" ] && paths+=("$p")
   done
   # A run in progress (a leaderboard run, a sweep's point, a tuning cell) keeps its one-trial
   # parts packed into one (the store's pack is safe beside the writers). Parts stay out of git
-  # (*.parts/ is ignored): only consolidated results are committed, so a run cut by the end of
-  # a session starts its unconsolidated trials over on a fresh clone.
-  python - <<'PY' || echo "commit: packing the runs in progress failed (see above); committing the rest" >&2
+  # (*.parts/ is ignored): only consolidated results belong in a commit, so a run cut by the end
+  # of a session starts its unconsolidated trials over on a fresh clone.
+  python - <<'PY' || echo "pending: packing the runs in progress failed (see above)" >&2
 import glob
 import sys
 from pathlib import Path
 from dgbench.results.store import PARTS_SUFFIX, ResultStore
 for d in sorted(glob.glob(f"results/**/*{PARTS_SUFFIX}", recursive=True)):  # leaderboard, sweep and tuning runs
     d = Path(d)
-    try:  # one store that cannot be packed does not keep the others from being carried
+    try:  # one store that cannot be packed does not keep the others from being listed
         ResultStore(d.parent.parent, d.parent.name, d.name[: -len(PARTS_SUFFIX)]).pack()
     except Exception as e:  # noqa: BLE001
-        print(f"commit: could not pack {d}: {type(e).__name__}: {e}", file=sys.stderr)
+        print(f"pending: could not pack {d}: {type(e).__name__}: {e}", file=sys.stderr)
 PY
-  # Training rewrites its checkpoint (1.4 MB) after every rollout: the watch commits it once an
-  # hour (TRAIN_EVERY seconds), so that a 2.6 h training adds a few copies to the history, not
-  # one every 10 minutes; `commit` run by hand (FORCE_TRAINING=1, the default outside watch)
-  # always includes it.
-  local stamp="$HERE/.campaign/training_committed" now last=0 training=1
-  now=$(date +%s)
-  [ -e "$stamp" ] && last=$(cat "$stamp")
-  [[ "$last" =~ ^[0-9]+$ ]] || last=0  # an empty or torn stamp: commit training now
-  if [ "${FORCE_TRAINING:-1}" != 1 ] && [ $(( now - last )) -lt "${TRAIN_EVERY:-3600}" ]; then
-    training=0
-    paths+=(":(exclude)results/training")
-  fi
-  git add -- "${paths[@]}" 2>/dev/null || true
-  # The message names what changed (results/<setup>, results/training/mc_l, docs, ...), so that
-  # the history tells a training checkpoint from a leaderboard run.
+  local changed
+  changed=$(git status --porcelain --untracked-files=all -- "${paths[@]}")
+  if [ -z "$changed" ]; then echo "nothing to commit in $MAIN"; return 0; fi
+  echo "outputs to commit in $MAIN (git status):"
+  echo "$changed"
+  # The folders that changed (results/<setup>, results/training/mc_l, docs, ...), for the message.
   local what
-  what=$(git diff --cached --name-only -- "${paths[@]}" | awk -F/ '{
+  what=$(echo "$changed" | cut -c4- | awk -F/ '{
       k = ($1 == "dgbench" || ($1 == "results" && ($2 == "training" || $2 == "tuning" || $2 == "sweeps"))) ? 3 : 2
       s = $1; for (i = 2; i <= k && i < NF; i++) s = s "/" $i; print s }' | sort -u | paste -sd, - | sed 's/,/, /g')
-  [ "${#what}" -le 200 ] || what="${what:0:200}..."
-  for _ in 1 2 3; do
-    if git diff --cached --quiet -- "${paths[@]}" || \
-       git commit -q -m "Campaign outputs so far: $what ($(date -u +%H:%M) UTC; benchmarks/campaign.sh)" -- "${paths[@]}"; then
-      if [ "$training" = 1 ]; then echo "$now" > "$stamp.tmp" && mv "$stamp.tmp" "$stamp"; fi  # once committed
-      return 0
-    fi
-    sleep 5  # another commit held the index
-  done
-  return 1
+  echo "to commit them:"
+  printf '  git -C %q add --' "$MAIN"; printf ' %q' "${paths[@]}"; echo
+  printf '  git -C %q commit -m %q\n' "$MAIN" "Campaign outputs so far: $what ($(date -u +%H:%M) UTC; benchmarks/campaign.sh)"
 }
-watch() { while true; do sleep 600; (FORCE_TRAINING=0 commit) || true; done; }
 
 for step in "$@"; do
   case "$step" in
-    commit) (commit) ;;
+    pending) (pending) ;;
     status) status ;;
-    watch) watch ;;
     grid|refine|bo|table|obstacles|fig5|score|train_tl|train_t|train_l|export|mc_table) echo "== $step ($(date -u +%H:%M) UTC)"; "step_$step" ;;
     *) echo "unknown step $step" >&2; exit 2 ;;
   esac

@@ -14,7 +14,7 @@ configurations, best of ``--repeat`` per chunk, and only their ratio within this
 something. Also reports the broad phase's share of certified checks (free, or certainly
 colliding: a link below the ground) and what ``set_obstacles`` costs it.
 
-    python benchmarks/collision_checks.py --trials 2 --json /tmp/checks.json
+    python benchmarks/collision_checks.py --trials 2 --json checks.json
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ on planning problems taken from real episodes.
    0.05 rad edges, 0.5 rad extension, RRTConnect's connect) with a 4 s wall-clock budget; and
    dgbench's planner (``motion_planner.plan`` on a ``PlanningScene`` with those obstacles,
    ``budget_checks = int(4 s / paper check)``) charged ``checks x paper check``. Each problem's
-   figures are appended to a cache (``--cache``, default /tmp/dgbench-plan-calibration/) as
+   figures are appended to a cache (``--cache``, default dgbench-plan-calibration/ in the temporary folder) as
    soon as it is done, so a killed run loses at most one problem; the same command resumes.
    ``--shard i/n`` evaluates every n-th problem from the i-th (into its own cache file), and
    ``--merge`` only summarises what the caches hold. ``--budget-clock cpu`` reads the
@@ -34,7 +34,7 @@ on planning problems taken from real episodes.
     python benchmarks/plan_calibration.py --shard 0/2 &   # or in two shards ...
     python benchmarks/plan_calibration.py --shard 1/2
     python benchmarks/plan_calibration.py --merge         # ... then the report
-    python benchmarks/plan_calibration.py --budget-clock cpu --cache /tmp/dgbench-plan-calibration-cpu \
+    python benchmarks/plan_calibration.py --budget-clock cpu --cache plan-calibration-cpu \
         --json results/bench/plan_calibration_cpu_budget.json
 """
 
@@ -45,6 +45,7 @@ import json
 import math
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -55,7 +56,7 @@ BUDGET = 4.0  # s, both planners
 SETUPS = ("blocks_3_6", "cluttered_household")
 PROBLEMS = Path("results/bench/plan_calibration_problems.npz")
 OUT = Path("results/bench/plan_calibration.json")
-CACHE = Path("/tmp/dgbench-plan-calibration")
+CACHE = Path(tempfile.gettempdir()) / "dgbench-plan-calibration"
 THRESHOLDS = (0.05, 0.25, 1.0, 4.0)
 CHECK_SAMPLE = 200  # per problem: reference check timings kept (evenly spaced) for the pooled distribution
 SHAPES = ("box", "cylinder", "trapezoid")

@@ -145,8 +145,8 @@ def build_ppo(env, seed: int, mean_init=None, **overrides):
 
 
 def without_sb3_log(model):
-    """`model` with a logger that writes nothing: SB3's default one makes an empty /tmp/SB3-<time>
-    folder at every learn() (dgbench's training keeps its own log)."""
+    """`model` with a logger that writes nothing: SB3's default one makes an empty SB3-<time>
+    folder in the temporary folder at every learn() (dgbench's training keeps its own log)."""
     from stable_baselines3.common.logger import Logger
 
     model.set_logger(Logger(folder=None, output_formats=[]))
