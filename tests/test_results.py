@@ -101,6 +101,7 @@ def test_read_trials_names_the_bad_file(tmp_path):
     good.append([trial(0)], iters(0))
     good.consolidate()
     bad = tmp_path / SETUP / "bad.parquet"
+    ResultStore(tmp_path, SETUP, "bad", meta(agent="bad")).write_meta()
     pq.write_table(trials_table([trial(1)]).drop_columns(["seed"]), bad)
     with pytest.raises(ResultsError, match=r"bad\.parquet.*missing \['seed'\]"):
         read_trials(tmp_path)
@@ -112,7 +113,8 @@ def test_read_trials_names_the_bad_file(tmp_path):
 
 def test_read_trials_concatenates_and_skips_parts_and_iterations(tmp_path):
     for setup in ("blocks_3_6", "household"):
-        s = ResultStore(tmp_path, setup, AGENT)
+        s = ResultStore(tmp_path, setup, AGENT, RunMeta(setup, AGENT, "v1", "virtual", AGENT, 2))
+        s.write_meta()
         s.append([trial(0, setup=setup), trial(1, "timeout", setup=setup)], iters(0, setup=setup))
         s.consolidate()
     pending = ResultStore(tmp_path, "blocks_7_9", AGENT)
@@ -324,16 +326,21 @@ def test_kill_9_during_appends(tmp_path):
 
 
 def test_only_runs_at_setup_depth_are_trial_files(tmp_path):
-    """Artefacts beside the runs (predictor evaluation, tuning, archived versions) are not runs."""
+    """Artefacts beside the runs (predictor evaluation, tuning, archived versions) are not runs: a
+    run is ``<setup>/<agent>.parquet`` beside a run record naming that setup."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     from dgbench.results.store import trial_files
 
     for rel in ("blocks_3_6/fixed.parquet", "predictor/errors.parquet", "tuning/grid/blocks_3_6/fixed.parquet",
-                "archive/dgbench-0.1.0/blocks_3_6/fixed.parquet", "blocks_3_6/fixed.iterations.parquet", "scores.parquet"):
+                "archive/dgbench-0.1.0/blocks_3_6/fixed.parquet", "blocks_3_6/fixed.iterations.parquet", "scores.parquet",
+                "blocks_3_6/no_record.parquet", "tuning/fixed.parquet"):
         f = tmp_path / rel
         f.parent.mkdir(parents=True, exist_ok=True)
         pq.write_table(pa.table({"x": [1]}), f)
+    for rel in ("blocks_3_6/fixed.run.json", "tuning/grid/blocks_3_6/fixed.run.json",
+                "archive/dgbench-0.1.0/blocks_3_6/fixed.run.json", "tuning/fixed.run.json"):
+        (tmp_path / rel).write_text(RunMeta("blocks_3_6", "fixed", "v1", "virtual", "fixed", 1).to_json())
     assert trial_files(tmp_path) == [tmp_path / "blocks_3_6" / "fixed.parquet"]
     assert trial_files(tmp_path / "archive" / "dgbench-0.1.0") == [tmp_path / "archive/dgbench-0.1.0/blocks_3_6/fixed.parquet"]

@@ -138,8 +138,18 @@ def test_incomplete_runs_are_marked(tmp_path):
 def test_missing_run_json_is_incomplete(tmp_path):
     store = write_run(tmp_path, "bo", ["success"] * 3)
     store.run_path.unlink()
-    (r,) = score(tmp_path).to_pylist()
+    (r,) = score(store.trials_path, write=False).to_pylist()  # the file named: scored, without its run record
     assert r["n_expected"] is None and r["complete"] is False
+    assert score(tmp_path).num_rows == 0  # in a folder, a file without its run record is no run
+
+
+def test_a_folders_runs_are_the_files_whose_run_record_names_their_setup(tmp_path):
+    write_run(tmp_path, "bo", ["success"] * 3)
+    other = write_run(tmp_path / "probes", "random", ["success"] * 2)  # probes/blocks_3_6/random: too deep
+    stray = tmp_path / "probes" / "random.parquet"  # beside a run record that names blocks_3_6, not "probes"
+    stray.write_bytes(other.trials_path.read_bytes())
+    stray.with_name("random.run.json").write_bytes(other.run_path.read_bytes())
+    assert [(r["setup"], r["agent"]) for r in score(tmp_path).to_pylist()] == [("blocks_3_6", "bo")]
 
 
 def test_mixed_versions_are_refused_naming_files(tmp_path):
@@ -170,6 +180,7 @@ def test_a_file_mixing_versions_is_refused(tmp_path):
     path = tmp_path / "blocks_3_6" / "bo.parquet"
     path.parent.mkdir()
     pq.write_table(trials_table([trial(0, "success", "bo", version="v1"), trial(1, "success", "bo", version="v2")]), path)
+    ResultStore(tmp_path, "blocks_3_6", "bo", RunMeta("blocks_3_6", "bo", "v1", "virtual", "bo", 2)).write_meta()
     with pytest.raises(VersionMismatchError, match=r"bo\.parquet: one file mixes benchmark versions: v1, v2"):
         score(tmp_path)
 
@@ -178,6 +189,7 @@ def test_duplicate_trials_in_a_file_are_refused(tmp_path):
     path = tmp_path / "blocks_3_6" / "bo.parquet"
     path.parent.mkdir()
     pq.write_table(trials_table([trial(0, "success", "bo"), trial(0, "success", "bo")]), path)
+    ResultStore(tmp_path, "blocks_3_6", "bo", RunMeta("blocks_3_6", "bo", "v1", "virtual", "bo", 2)).write_meta()
     with pytest.raises(ResultsError, match="duplicate trial ids"):
         score(tmp_path)
 

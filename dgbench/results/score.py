@@ -38,11 +38,11 @@ from ..scenario.setups import MAIN_SETUPS
 from .store import (
     OUTCOMES,
     PARTS_SUFFIX,
-    RESERVED_FOLDERS,
     TRIALS_SUFFIX,
     ResultsError,
     ResultStore,
     RunMeta,
+    is_run,
     read_run_meta,
     read_table,
     trial_files,
@@ -232,10 +232,9 @@ def load_runs(results_dir: str | os.PathLike, exclude_mismatched: bool = False) 
     """
     files = trial_files(results_dir)
     if Path(results_dir).is_dir():  # runs interrupted before their first consolidation: only parts so far
-        files += sorted(d.with_name(d.name[: -len(PARTS_SUFFIX)] + TRIALS_SUFFIX)
-                        for d in Path(results_dir).glob(f"*/*{PARTS_SUFFIX}")
-                        if d.is_dir() and d.parent.name not in RESERVED_FOLDERS
-                        and not d.with_name(d.name[: -len(PARTS_SUFFIX)] + TRIALS_SUFFIX).exists())
+        files += sorted(f for f in (d.with_name(d.name[: -len(PARTS_SUFFIX)] + TRIALS_SUFFIX)
+                                    for d in Path(results_dir).glob(f"*/*{PARTS_SUFFIX}") if d.is_dir())
+                        if not f.exists() and is_run(f))
     runs = [load_run(p) for p in files]
     seen: dict[tuple[str, str], Path] = {}
     for r in runs:

@@ -272,29 +272,26 @@ def read_table(path: str | os.PathLike, schema: pa.Schema = TRIAL_SCHEMA) -> pa.
     return conform(table, schema, path)
 
 
-# Folders of a results tree that hold other artefacts than runs (predictor evaluation,
-# benchmarks, tuning and its runs, runs of earlier benchmark versions): never scored with it.
-RESERVED_FOLDERS = frozenset({"predictor", "bench", "tuning", "archive", "sweeps"})
+def is_run(trials_path: str | os.PathLike) -> bool:
+    """Whether ``<setup>/<agent>.parquet`` (written or, while in parts, to come) is a run of the
+    store: its run record ``<agent>.run.json`` lies beside it and names that folder as its setup.
+    Other files under a results folder (evaluations, tuning tables, archived versions) are not."""
+    meta = read_run_meta(trials_path)
+    return meta is not None and meta.setup == Path(trials_path).parent.name
 
 
 def trial_files(path_or_dir: str | os.PathLike) -> list[Path]:
     """The consolidated trial files of a run file or a results folder, sorted.
 
-    A results folder holds runs as ``<setup>/<agent>.parquet``: exactly that depth is read
-    (parts, iteration files and the reserved folders' artefacts are not runs).
+    A results folder holds runs as ``<setup>/<agent>.parquet`` beside their run records
+    (`is_run`): exactly that depth is read, and only runs (parts and iteration files are not).
     """
     p = Path(path_or_dir)
     if p.is_file():
         return [p]
     if not p.is_dir():
         raise ResultsError(f"{p}: no such file or folder")
-    return sorted(
-        f for f in p.glob("*/*" + TRIALS_SUFFIX)
-        if not f.name.endswith(ITERATIONS_SUFFIX)
-        and f.name != "scores.parquet"
-        and f.parent.name not in RESERVED_FOLDERS
-        and not f.parent.name.endswith(PARTS_SUFFIX)
-    )
+    return sorted(f for f in p.glob("*/*" + TRIALS_SUFFIX) if not f.name.endswith(ITERATIONS_SUFFIX) and is_run(f))
 
 
 def read_trials(path_or_dir: str | os.PathLike) -> pa.Table:
