@@ -1,8 +1,13 @@
-"""The lab's calibration of the virtual clock: what its operations really cost, measured.
+"""The lab's part of dgbench: what the product is measured against, and the measurements.
 
-Not part of a run: only `dgbench calibrate` imports this package (lazily), and it imports
-nothing above the pipeline (the import contract in pyproject.toml holds both).
-`fast_profile` times dgbench's own implementations against the ``fast`` profile;
-`reference` writes the operations the way the paper's system ran them and times them
-against the ``paper`` profile (`dgbench calibrate --reference`).
+Not part of a run: among dgbench's parts only `dgbench calibrate` imports it (lazily), and it
+imports nothing above the pipeline (the import contracts in pyproject.toml hold both).
+
+- `fast_profile`: dgbench's own implementations timed against the virtual clock's ``fast``
+  profile (`dgbench calibrate`).
+- `reference`: the clock's operations written the way the paper's system ran them, timed
+  against the ``paper`` profile (`dgbench calibrate --reference`, benchmarks/plan_calibration.py).
+- `broad_phase_numpy`: the numpy broad phase that the compiled collision kernel is held to
+  (tests/test_broad_phase.py) and measured against (benchmarks/residual_cost.py).
+- `near_contact`: the configurations near contact that those two draw.
 """
