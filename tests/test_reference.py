@@ -9,11 +9,11 @@ import math
 import numpy as np
 import pytest
 
+from dgbench.calibration import reference
+from dgbench.calibration.reference import ReferenceChecker, Timing, birrt
 from dgbench.collision.planning_scene import PlanningScene
 from dgbench.kinematics import JOINT_LOWER, JOINT_UPPER
-from dgbench.calibration import reference
 from dgbench.pipeline.motion_planner import RESOLUTION
-from dgbench.calibration.reference import ReferenceChecker, Timing, birrt
 from dgbench.scenario.suites import load_setup
 
 
