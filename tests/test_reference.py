@@ -120,4 +120,6 @@ def test_calibration_functions_return_positive_finite_medians(trial):
     assert _positive(reference.measure_grasp_planning(questions))
     predictor = reference.measure_predictor(n=20)
     assert _positive(predictor["forward"]) and _positive(predictor["call"])
-    assert _positive(reference.measure_agent_decision(n=20))
+    from dgbench.learning.actor import Actor
+
+    assert _positive(reference.measure_agent_decision(lambda: Actor(2), n=20))

@@ -33,7 +33,8 @@ and times it. Nothing here is used by an episode: it exists to calibrate, and to
   history and one look-ahead, the output decoded to a pose.
 - Agent decision (:func:`measure_agent_decision`): the paper's actor (LSTM 64 over the 5
   stacked iterations, FC 64 + tanh, a linear mean; paper Sec. "Learning a Meta-controller",
-  :class:`dgbench.api.actor.LstmFc`) in torch, one forward pass, batch of 1, from the
+  :class:`dgbench.learning.actor.Actor`, handed in by ``dgbench calibrate``: the calibration
+  imports nothing of learning) in torch, one forward pass, batch of 1, from the
   observation's flat array (``FLAT_DIM`` = 565) to the two meta-parameters.
 - Grasp-planning overhead (:func:`measure_grasp_planning`): :meth:`GraspPlanner.plan` on
   real grasp-planning questions with its IK solves and collision checks replaced by stubs
@@ -81,6 +82,7 @@ import time
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import pybullet as p
@@ -520,21 +522,22 @@ def measure_predictor(n: int = 500, seed: int = 0) -> dict[str, Timing]:
         }
 
 
-def measure_agent_decision(n: int = 500, seed: int = 0) -> Timing:
-    """The paper's LSTM actor in torch, one forward pass on the flat observation (batch of 1)."""
+def measure_agent_decision(make_actor: Callable[[], Any], n: int = 500, seed: int = 0) -> Timing:
+    """A meta-controller's actor in torch, one forward pass on the flat observation (batch of 1).
+
+    ``make_actor()`` builds the network (the caller's: the paper's LSTM actor is
+    `dgbench.learning.actor.Actor`, which sits above this part)."""
     import torch
-    from torch import nn
 
     from ..api import FLAT_DIM
-    from ..api.actor import HIDDEN, LstmFc
 
     torch.manual_seed(seed)
-    actor, mean = LstmFc().eval(), nn.Linear(HIDDEN, 2).eval()
+    actor = make_actor().eval()
     obs = np.random.default_rng(seed).normal(size=FLAT_DIM).astype(np.float32)
 
     def decide():
         with torch.no_grad():
-            a = mean(actor(torch.as_tensor(obs)[None]))[0].numpy()
+            a = actor(torch.as_tensor(obs)[None])[0].numpy()
         return float(a[0]), float(a[1])
 
     with _torch_threads(TORCH_THREADS):
@@ -636,10 +639,13 @@ class ReferenceMeasurement:
     note: str = ""
 
 
-def reference_calibration(setup: str = "blocks_3_6", trials: int = 5, plans_per_trial: int = 3,
-                          budget_seconds: float = 2.0, seed: int = 0,
+def reference_calibration(make_actor: Callable[[], Any], setup: str = "blocks_3_6", trials: int = 5,
+                          plans_per_trial: int = 3, budget_seconds: float = 2.0, seed: int = 0,
                           contrast: str | None = "cluttered_household") -> list[ReferenceMeasurement]:
     """Every reference measurement, in CostModel field order (about 30-60 s on two cores).
+
+    ``make_actor``: builds the meta-controller's network whose forward pass is timed
+    (`measure_agent_decision`).
 
     ``contrast``: a second setup whose collision checks are timed too (its first 2 trials):
     the reference check makes one whole-body query per obstacle, so its cost grows with the
@@ -670,7 +676,7 @@ def reference_calibration(setup: str = "blocks_3_6", trials: int = 5, plans_per_
         ReferenceMeasurement("", ik_default, f"{accepted_default:.0%} accepted"),
         ReferenceMeasurement("predictor_call", predictor["forward"]),
         ReferenceMeasurement("", predictor["call"]),
-        ReferenceMeasurement("agent_decision", measure_agent_decision(seed=seed)),
+        ReferenceMeasurement("agent_decision", measure_agent_decision(make_actor, seed=seed)),
         ReferenceMeasurement("grasp_planning", measure_grasp_planning(questions),
                              f"{len(questions)} questions, {sum(q.previous is not None for q in questions)} with a kept grasp"),
     ]

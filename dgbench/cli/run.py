@@ -43,11 +43,12 @@ def calibrate(setup, reference) -> None:
 
 def _calibrate_reference(setup: str) -> None:
     from ..calibration.reference import reference_calibration
+    from ..learning.actor import Actor
     from ..pipeline.clock import PROFILES
 
     paper, fast = PROFILES["paper"], PROFILES["fast"]
     with console.status(f"timing the reference implementations on {setup}'s first 5 trials (about a minute)"):
-        rows = reference_calibration(setup)
+        rows = reference_calibration(lambda: Actor(2), setup)
     table = Table(title=f"reference implementations (the paper's kind) on {setup}, median per call, this machine")
     for col in ("operation", "median µs", "p10-p90 µs", "CPU µs", "paper µs", "fast µs", "n", "note"):
         table.add_column(col, justify="left" if col in ("operation", "note") else "right")
