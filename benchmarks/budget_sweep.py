@@ -2,19 +2,19 @@
 
 T_L fixed at 2 s with T_T in {0.05, 0.1, 0.25, 0.5, 1, 2, 4} s, and T_T fixed at 1 s with T_L in
 {0, 1, 2, 3, 4, 6, 8} s; each point a `fixed` run of the first N frozen trials. The points are
-those of ``dgbench sweep fig5`` (same runs, same rows, in ``results/sweeps/fig5/<setup>/``),
+those of ``dgbench sweep params`` (same runs, same rows, in ``results/sweeps/fig5/<setup>/``),
 which also draws the figure; this script adds, from the trial tables only, the exact McNemar
 test of every budget against the smallest and the largest and of every look-ahead against the
 centre's (the trials are paired), a
 chi-square test of equal success over the budgets and over the look-aheads, and the share of
 each point's plans that spent their whole budget (from the iteration tables, when stored:
-``dgbench sweep fig5`` stores none; the committed json's shares are of points rerun with
+``dgbench sweep params`` stores none; the committed json's shares are of points rerun with
 ``dgbench run --agent fixed --param ... --iterations full --out DIR``, then ``--out DIR`` here).
 Without ``--summary-only`` it runs the missing points first (resumable), through ``dgbench run``;
 ``--sweep budget`` runs only the budget half (household, ``results/bench/fig5``).
 Writes ``results/bench/fig5_<setup>.json``.
 
-    dgbench sweep fig5 --setup blocks_3_6 --trials 300 --with results      # the runs and the figure
+    dgbench sweep params --setup blocks_3_6 --trials 300 --with results      # the runs and the figure
     python benchmarks/budget_sweep.py --setup blocks_3_6 --trials 300 --summary-only
     python benchmarks/budget_sweep.py --setup household --trials 300 --sweep budget --out results/bench/fig5
 """

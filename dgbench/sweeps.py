@@ -2,9 +2,9 @@
 
 - **Obstacles** (paper, Fig. "Success rate with the number of obstacles"): each agent on the
   setups ``blocks_0`` … ``blocks_9`` (exactly n random blocks), the same frozen trials per n.
-- **Fixed meta-parameters** (paper, Fig. "Comparison with different fixed meta-parameters"):
-  one meta-parameter kept at the tuned pair, the other varied, as runs of the ``fixed`` agent
-  on one setup; the meta-controllers' runs on that setup, where given, are drawn beside them.
+- **Meta-parameters around the tuned pair** (``dgbench sweep params``; paper, Fig. 5 "Comparison
+  with different fixed meta-parameters"): one meta-parameter kept at the tuned pair, the other
+  varied, as runs of the ``fixed`` agent on one setup; the meta-controllers' runs on that setup, where given, are drawn beside them.
 
 Every point is exactly a ``dgbench run`` (same RunSpec, label and rows; iteration rows not
 stored), stored in the sweep's own results folder, so a killed sweep loses nothing and the
@@ -49,7 +49,7 @@ def obstacle_points(agents: list[str]) -> list[Point]:
     return [Point(s, a) for s in OBSTACLE_SETUPS for a in agents]
 
 
-def fig5_points(setup: str, centre: tuple[float, float]) -> list[Point]:
+def param_sweep_points(setup: str, centre: tuple[float, float]) -> list[Point]:
     """The budget sweep at the centre's look-ahead, then the look-ahead sweep at its budget
     (each holding the centre's own value; the centre is run once)."""
     la, tb = centre

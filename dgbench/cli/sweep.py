@@ -1,4 +1,4 @@
-"""The paper's sweeps: sweep obstacles, sweep fig5."""
+"""The paper's sweeps: sweep obstacles, sweep params (``sweep fig5``, its old name, kept hidden for a release)."""
 
 from __future__ import annotations
 
@@ -11,12 +11,12 @@ from rich.table import Table
 
 from ..scenario.format import ScenarioError
 from ..scenario.setups import SETUPS
-from .app import _fail, console, main
+from .app import _fail, console, err_console, main
 
 
 @main.group()
 def sweep() -> None:
-    """The paper's sweeps: success against the number of obstacles, and around the tuned pair (Fig. 5)."""
+    """The paper's sweeps: success against the number of obstacles, and each meta-parameter around the tuned pair."""
 
 
 def _run_sweep(points, trials, workers, out_dir) -> None:
@@ -78,7 +78,7 @@ def sweep_obstacles(agents, trials, workers, out_dir, figure, plot_only) -> None
     console.print(f"wrote {path}")
 
 
-@sweep.command("fig5")
+@sweep.command("params")
 @click.option("--setup", type=click.Choice(list(SETUPS)), default="blocks_3_6", show_default=True)
 @click.option("--at", "centre", type=(float, float), default=None, metavar="T_L T_T",
               help="The pair swept around (default: the grid search's tuned pair).")
@@ -91,12 +91,13 @@ def sweep_obstacles(agents, trials, workers, out_dir, figure, plot_only) -> None
               help="A results folder whose other agents on the setup (e.g. the meta-controllers) are drawn as lines, "
                    "scored on the same first --trials trials as the points.")
 @_sweep_plot_only
-def sweep_fig5(setup, centre, trials, workers, out_dir, figure, others_dir, plot_only) -> None:
-    """One meta-parameter at the tuned pair, the other varied (fixed runs, resumable), success and grasping time."""
+def sweep_params(setup, centre, trials, workers, out_dir, figure, others_dir, plot_only) -> None:
+    """Each meta-parameter swept around the tuned pair: the budget at the tuned look-ahead, then the look-ahead at
+    the tuned budget (fixed runs, resumable); success and grasping time (the paper's Fig. 5)."""
     from ..api.tuned import TunedFileError
     from ..results.store import ResultsError
-    from ..results.sweep_plot import draw_fig5
-    from ..sweeps import fig5_points, others_on_first, summary, tuned_centre
+    from ..results.sweep_plot import draw_param_sweep
+    from ..sweeps import others_on_first, param_sweep_points, summary, tuned_centre
 
     try:
         centre = tuple(centre) if centre else tuned_centre()
@@ -106,11 +107,11 @@ def sweep_fig5(setup, centre, trials, workers, out_dir, figure, others_dir, plot
     if not plot_only:
         console.print(f"[bold]fixed pairs around T_L = {centre[0]:g} s, T_T = {centre[1]:g} s[/] on [bold]{setup}[/], "
                       f"{trials} trials each, runs in {out_dir / setup}")
-        _run_sweep(fig5_points(setup, centre), trials, workers, out_dir)
+        _run_sweep(param_sweep_points(setup, centre), trials, workers, out_dir)
     try:
         table = summary(out_dir)
         others = others_on_first(others_dir, setup, trials) if others_dir else None
-        path = draw_fig5(table, setup, centre, figure or Path(f"docs/fig5_{setup}.png"), others)
+        path = draw_param_sweep(table, setup, centre, figure or Path(f"docs/fig5_{setup}.png"), others)
     except (ResultsError, ValueError) as e:
         _fail(str(e))
     t = Table(title=f"fixed pairs around ({centre[0]:g} s, {centre[1]:g} s) on {setup} ({out_dir / setup})")
@@ -127,3 +128,13 @@ def sweep_fig5(setup, centre, trials, workers, out_dir, figure, others_dir, plot
     console.print(t)
     console.print(f"wrote {path}")
 
+
+
+def _fig5(**kwargs) -> None:
+    err_console.print("note: `dgbench sweep fig5` is now `dgbench sweep params`; the old name goes in the next release")
+    sweep_params.callback(**kwargs)
+
+
+# The name up to 0.3, kept for one release: the same options and the same run, hidden from the help.
+sweep.add_command(click.Command("fig5", params=sweep_params.params, callback=_fig5, hidden=True,
+                                help="Deprecated name of `dgbench sweep params`."))

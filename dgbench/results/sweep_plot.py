@@ -78,9 +78,9 @@ def draw_obstacles(scores: pa.Table, out_png: str | Path, training: tuple[int, i
     return _save(fig, rows[0]["benchmark_version"], out_png)
 
 
-def draw_fig5(scores: pa.Table, setup: str, centre: tuple[float, float], out_png: str | Path,
-              others: pa.Table | None = None) -> Path:
-    """Success rate (top) and grasping time (bottom) against T_T at the centre's T_L (left) and
+def draw_param_sweep(scores: pa.Table, setup: str, centre: tuple[float, float], out_png: str | Path,
+                     others: pa.Table | None = None) -> Path:
+    """The paper's Fig. 5: success rate (top) and grasping time (bottom) against T_T at the centre's T_L (left) and
     against T_L at its T_T (right), the centre marked; `others` (score rows of other agents on
     the setup, e.g. the meta-controllers, scored on the points' trials) as horizontal lines."""
     plt = _plt()
