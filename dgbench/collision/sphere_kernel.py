@@ -300,6 +300,208 @@ def _gjk(A, Bp, mode, hx, hy, hz, certify, give_up, tolerance, W):
     return lower, upper
 
 
+# _classify's parts. Compiled into it (inline="always": numba's own inlining, before reference
+# counting): as calls, each array a part takes would cost an atomic increment and decrement of
+# its reference count every configuration, some 70 in all, 10 to 15 % of a free configuration's
+# time (benchmarks/kernel.py). LLVM inlined them either way, and there is no fastmath: the
+# arithmetic is the same instructions. A part takes fewer than 30 arguments (Python 3.11 passes
+# more as *args, which numba's inlining refuses).
+@njit(cache=True, nogil=True, inline="always")
+def _over_base(q, F, table_frames, tables, above_base, link_frame, vstart, verts, ground_tolerance, nb, rec):
+    """The support tables' test: FREE when each table frame (upper arm, forearm, wrist_1) is
+    above ``above_base``; else UNDECIDED (PyBullet's to test; the frame recorded, and its links
+    near the ground as ground pairs), or COLLIDING when one of those links is below the ground."""
+    H = HALF_PI
+    a2 = H + q[1]
+    a3 = a2 + q[2]
+    m = tables.shape[1]
+    verdict = FREE
+    for t in range(table_frames.shape[0]):
+        f = table_frames[t]
+        angle = a2 if f == 2 else (a3 if f == 3 else a3 + H + q[3])
+        if not F[3 * f + 2, 3] - tables[t, _cell(angle, m)] > above_base:
+            verdict = UNDECIDED  # the plane over the base does not separate: PyBullet's to test
+            for l in range(link_frame.shape[0]):  # but the frame's links may be below the ground
+                if link_frame[l] == f:
+                    low = _lowest(F, 3 * f, vstart[l], vstart[l + 1], verts)
+                    if low < -ground_tolerance:
+                        return COLLIDING
+                    if rec is not None and low <= ground_tolerance:
+                        rec[l * nb + nb - 1] = 1
+            if rec is not None:
+                rec[rec.shape[0] - 8 + f] = 1
+    return verdict
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _boxes(q0, obs_h, M):
+    """M[b]: S coordinates -> box b's frame (obs_h composed with the turn by q0 about z)."""
+    c, s1 = math.cos(q0), math.sin(q0)
+    for b in range(M.shape[0]):
+        for i in range(3):
+            row = 3 * b + i
+            h0, h1 = obs_h[row, 0], obs_h[row, 1]
+            M[b, i, 0] = h0 * c + h1 * s1
+            M[b, i, 1] = -h0 * s1 + h1 * c
+            M[b, i, 2] = obs_h[row, 2]
+            M[b, i, 3] = obs_h[row, 3]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _near(F, M, W, n_links, obs, obs_link, obs_ground, obs_r2, obs_half, frame, bound_centre, bound_r2):
+    """near (L, O + 1): whether a sphere of link l comes within its radius of box b (the
+    ground last, tested with the spheres of obs_ground only); W: the spheres in S."""
+    nb = M.shape[0]
+    near = np.zeros((n_links, nb), dtype=np.bool_)
+    nf = bound_r2.shape[0]
+    BW = np.empty((nf, 3))  # the frames' balls' centres in S
+    for f in range(nf):
+        r = 3 * f
+        cx, cy, cz = bound_centre[f, 0], bound_centre[f, 1], bound_centre[f, 2]
+        for i in range(3):
+            BW[f, i] = F[r + i, 0] * cx + F[r + i, 1] * cy + F[r + i, 2] * cz + F[r + i, 3]
+    far = np.empty(nf, dtype=np.bool_)
+    for b in range(nb):
+        # A frame's ball farther than its radius (plus 1 um, bound_r2) from the box: each of
+        # its spheres is farther than its own radius plus 1 um (the distance to a box changes
+        # no faster than the point moves), far beyond rounding, so its test below fails.
+        for f in range(nf):
+            d2 = 0.0
+            for i in range(3):
+                local = M[b, i, 0] * BW[f, 0] + M[b, i, 1] * BW[f, 1] + M[b, i, 2] * BW[f, 2] + M[b, i, 3]
+                e = abs(local) - obs_half[3 * b + i]
+                if e > 0.0:
+                    d2 += e * e
+            far[f] = d2 > bound_r2[f]
+        for j in range(obs.shape[0]):
+            sp = obs[j]
+            l = obs_link[j]
+            if near[l, b] or (b == nb - 1 and not obs_ground[j]) or far[frame[sp]]:
+                continue
+            d2 = 0.0
+            for i in range(3):
+                local = M[b, i, 0] * W[sp, 0] + M[b, i, 1] * W[sp, 1] + M[b, i, 2] * W[sp, 2] + M[b, i, 3]
+                e = abs(local) - obs_half[3 * b + i]
+                if e > 0.0:
+                    d2 += e * e
+            if d2 <= obs_r2[j]:
+                near[l, b] = True
+    return near
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _vertices_in_box(F, r0, M, b, kind, hx, hy, hz, v0, v1, verts, gap, depth, P):
+    """Link vertices verts[v0:v1] (carried by the frame whose pose in S is F[r0:r0 + 3]) against
+    box b: COLLIDING when one lies deeper than ``depth`` inside the box or the cylinder, FREE
+    when all lie more than ``gap`` beyond one of the box's face planes, else UNDECIDED, with
+    the vertices in the box's frame in P[:v1 - v0]."""
+    lo0, lo1, lo2 = 1e300, 1e300, 1e300
+    hi0, hi1, hi2 = -1e300, -1e300, -1e300
+    for v in range(v0, v1):
+        px = F[r0, 0] * verts[v, 0] + F[r0, 1] * verts[v, 1] + F[r0, 2] * verts[v, 2] + F[r0, 3]
+        py = F[r0 + 1, 0] * verts[v, 0] + F[r0 + 1, 1] * verts[v, 1] + F[r0 + 1, 2] * verts[v, 2] + F[r0 + 1, 3]
+        pz = F[r0 + 2, 0] * verts[v, 0] + F[r0 + 2, 1] * verts[v, 1] + F[r0 + 2, 2] * verts[v, 2] + F[r0 + 2, 3]
+        x = M[b, 0, 0] * px + M[b, 0, 1] * py + M[b, 0, 2] * pz + M[b, 0, 3]
+        y = M[b, 1, 0] * px + M[b, 1, 1] * py + M[b, 1, 2] * pz + M[b, 1, 3]
+        z = M[b, 2, 0] * px + M[b, 2, 1] * py + M[b, 2, 2] * pz + M[b, 2, 3]
+        if kind == 0:
+            if abs(x) < hx - depth and abs(y) < hy - depth and abs(z) < hz - depth:
+                return COLLIDING
+        elif kind == 1:
+            rr = hx - depth
+            if rr > 0.0 and x * x + y * y < rr * rr and abs(z) < hz - depth:
+                return COLLIDING
+        lo0, hi0 = min(lo0, x), max(hi0, x)
+        lo1, hi1 = min(lo1, y), max(hi1, y)
+        lo2, hi2 = min(lo2, z), max(hi2, z)
+        P[v - v0, 0], P[v - v0, 1], P[v - v0, 2] = x, y, z
+    separated = (lo0 > hx + gap or hi0 < -hx - gap or lo1 > hy + gap or hi1 < -hy - gap
+                 or lo2 > hz + gap or hi2 < -hz - gap)
+    return FREE if separated else UNDECIDED
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _link_boxes(F, M, near, link_frame, vstart, verts, dstart, dirs, support, fstart, facets, obs_half, kinds, mesh_link,
+                gap, depth, ground_tolerance, contact_gap, core, hull_gap, B, P, S, rec):
+    """FREE, COLLIDING or UNDECIDED over the (link, box) pairs whose spheres come near
+    (near[l, b]; the ground: the last box), see :func:`_classify`; the pairs left UNDECIDED
+    are recorded. The pairs' loop is here, not in a function called per pair: each array an
+    inner call takes costs a reference count's increment and decrement a call."""
+    nb = M.shape[0]
+    verdict = FREE
+    for l in range(near.shape[0]):
+        r0 = 3 * link_frame[l]
+        for b in range(nb):
+            if not near[l, b]:
+                continue
+            if b == nb - 1:  # the ground: robot.py's test, the lowest vertex's height
+                low = _lowest(F, r0, vstart[l], vstart[l + 1], verts)
+                if low < -ground_tolerance:
+                    return COLLIDING
+                if low <= ground_tolerance:
+                    verdict = UNDECIDED
+                    if rec is not None:
+                        rec[l * nb + b] = 1
+                continue
+            hx, hy, hz = obs_half[3 * b], obs_half[3 * b + 1], obs_half[3 * b + 2]
+            # The link's support planes first: no vertex loop. A box beyond one of them
+            # holds no vertex (support[d] is the largest vertex coordinate along dirs[d], the
+            # box starts more than gap further), so none deeper than depth inside it: the
+            # vertex loop could neither certify a collision nor separate the pair.
+            if _box_beyond_support(F, r0, M, b, hx, hy, hz, dstart[l], dstart[l + 1], dirs, support, gap, B):
+                continue
+            kind = kinds[b]
+            v = _vertices_in_box(F, r0, M, b, kind, hx, hy, hz, vstart[l], vstart[l + 1], verts, gap, depth, P)
+            if v == COLLIDING:
+                return COLLIDING
+            if v == FREE:
+                continue
+            if kind == 0 and _corner_inside(F, r0, M, b, hx, hy, hz, fstart[l], fstart[l + 1], facets, depth):
+                return COLLIDING
+            # The exact distance's lower bound (GJK's best separating axis) to the box (a
+            # cylinder's and a prism's bounding box: farther from the link than the shape)
+            # certifies the pair free beyond hull_gap (see broad_phase.HULL_GAP).
+            n_points = vstart[l + 1] - vstart[l]
+            if _gjk(P[:n_points], P, 0, hx, hy, hz, hull_gap, hull_gap, 0.0, S)[0] > hull_gap:
+                continue
+            # PyBullet's box or cylinder is its core (the shape shrunk by core) grown by
+            # core: a mesh link (margin 1 mm) closer than contact_gap to the core touches it
+            # (see broad_phase.CERTAIN_CONTACT; not a prism, of which only the box is known).
+            if kind <= 1 and mesh_link[l] and _gjk(P[:n_points], P, kind, hx - core, hy - core, hz - core,
+                                                  contact_gap, contact_gap, 0.0, S)[1] <= contact_gap:
+                return COLLIDING
+            verdict = UNDECIDED
+            if rec is not None:
+                rec[l * nb + b] = 1
+    return verdict
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _hull_pair(F, la, lb, arm, link_frame, vstart, verts, dstart, dirs, support, fstart, facets, top_margin, depth,
+               hull_self_gap, self_contact_gap, R, P, S):
+    """FREE (apart), COLLIDING or UNDECIDED for the hulls of links la and lb (see
+    :func:`_classify`); ``arm``: a pair whose contact GJK may certify (the forearm against
+    wrist_2 or wrist_3)."""
+    fa, fb = link_frame[la], link_frame[lb]
+    apart = (_hulls_apart(F, fa, fb, vstart[lb], vstart[lb + 1], verts, dstart[la], dstart[la + 1],
+                          dirs, support, top_margin, R, P)
+             or _hulls_apart(F, fb, fa, vstart[la], vstart[la + 1], verts, dstart[lb], dstart[lb + 1],
+                             dirs, support, top_margin, R, P))
+    if apart:
+        return FREE
+    if (_points_inside(F, fa, fb, vstart[lb], vstart[lb + 1], verts, fstart[la], fstart[la + 1], facets, depth, R)
+            or _points_inside(F, fb, fa, vstart[la], vstart[la + 1], verts, fstart[lb], fstart[lb + 1], facets, depth, R)):
+        return COLLIDING  # a point of one hull deep inside the other: they overlap
+    # Both support tests ran: P holds la's points in fb's frame, where lb's are.
+    # GJK's separating axis certifies the hulls apart beyond hull_self_gap; for the
+    # forearm against wrist_2 or wrist_3, points closer than self_contact_gap certify a contact.
+    lower, upper = _gjk(P[:vstart[la + 1] - vstart[la]], verts[vstart[lb]:vstart[lb + 1]], 2, 0.0, 0.0, 0.0,
+                        hull_self_gap, self_contact_gap if arm else hull_self_gap, 0.0, S)
+    if arm and upper <= self_contact_gap:
+        return COLLIDING
+    return FREE if lower > hull_self_gap else UNDECIDED
+
+
 @njit(cache=True, nogil=True)
 def _classify(q, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_half, kinds, link_frame, vstart, verts, dstart, dirs, support, sphere_link, fstart, facets,
              self_a, self_b, self_r2, pair_plane, table_frames, tables, above_base, forearm_top, wrist_z,
@@ -351,152 +553,39 @@ def _classify(q, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_ha
     F = np.empty((25, 4))
     chain(q, F)  # the arm's frames in S
     # Scratch for the helpers, allocated once a call: R (a relative pose), B (a box in a
-    # carrier frame), P (a link's points carried into another link's frame).
+    # carrier frame), P (a link's points carried into another link's frame), S (GJK's simplex).
     R = np.empty((3, 4))
     B = np.empty((4, 3))
+    n_links = link_frame.shape[0]
     most = 0
-    for l in range(link_frame.shape[0]):
+    for l in range(n_links):
         most = max(most, vstart[l + 1] - vstart[l])
     P = np.empty((most, 3))
-    S = np.empty((4, 3))  # GJK's simplex
-    H = HALF_PI
-    a2 = H + q[1]
-    a3 = a2 + q[2]
-    m = tables.shape[1]
-    undecided = False
-    n_links = link_frame.shape[0]
-    for t in range(table_frames.shape[0]):
-        f = table_frames[t]
-        angle = a2 if f == 2 else (a3 if f == 3 else a3 + H + q[3])
-        if not F[3 * f + 2, 3] - tables[t, _cell(angle, m)] > above_base:
-            undecided = True  # the plane over the base does not separate: PyBullet's to test
-            for l in range(n_links):  # but the frame's links may be below the ground
-                if link_frame[l] == f:
-                    low = _lowest(F, 3 * f, vstart[l], vstart[l + 1], verts)
-                    if low < -ground_tolerance:
-                        return COLLIDING
-                    if rec is not None and low <= ground_tolerance:
-                        rec[l * (obs_h.shape[0] // 3) + obs_h.shape[0] // 3 - 1] = 1
-            if rec is not None:
-                rec[rec.shape[0] - 8 + f] = 1
+    S = np.empty((4, 3))
+    nb = obs_h.shape[0] // 3  # obstacles and the ground
+    verdict = _over_base(q, F, table_frames, tables, above_base, link_frame, vstart, verts, ground_tolerance, nb, rec)
+    if verdict == COLLIDING:
+        return COLLIDING
+    undecided = verdict == UNDECIDED
     n = centre.shape[0]
-    W = np.empty((n, 3))
+    W = np.empty((n, 3))  # the spheres in S
     for s in range(n):
         r = 3 * frame[s]
         cx, cy, cz = centre[s, 0], centre[s, 1], centre[s, 2]
         for i in range(3):
             W[s, i] = F[r + i, 0] * cx + F[r + i, 1] * cy + F[r + i, 2] * cz + F[r + i, 3]
-    c, s1 = math.cos(q[0]), math.sin(q[0])
-    nb = obs_h.shape[0] // 3  # obstacles and the ground
-    # M[b]: S coordinates -> box b's frame (obs_h composed with the turn by q1 about z)
     M = np.empty((nb, 3, 4))
-    for b in range(nb):
-        for i in range(3):
-            row = 3 * b + i
-            h0, h1 = obs_h[row, 0], obs_h[row, 1]
-            M[b, i, 0] = h0 * c + h1 * s1
-            M[b, i, 1] = -h0 * s1 + h1 * c
-            M[b, i, 2] = obs_h[row, 2]
-            M[b, i, 3] = obs_h[row, 3]
-    near = np.zeros((n_links, nb), dtype=np.bool_)
-    nf = bound_r2.shape[0]
-    BW = np.empty((nf, 3))  # the frames' balls' centres in S
-    for f in range(nf):
-        r = 3 * f
-        cx, cy, cz = bound_centre[f, 0], bound_centre[f, 1], bound_centre[f, 2]
-        for i in range(3):
-            BW[f, i] = F[r + i, 0] * cx + F[r + i, 1] * cy + F[r + i, 2] * cz + F[r + i, 3]
-    far = np.empty(nf, dtype=np.bool_)
-    for b in range(nb):
-        # A frame's ball farther than its radius (plus 1 um, bound_r2) from the box: each of
-        # its spheres is farther than its own radius plus 1 um (the distance to a box changes
-        # no faster than the point moves), far beyond rounding, so its test below fails.
-        for f in range(nf):
-            d2 = 0.0
-            for i in range(3):
-                local = M[b, i, 0] * BW[f, 0] + M[b, i, 1] * BW[f, 1] + M[b, i, 2] * BW[f, 2] + M[b, i, 3]
-                e = abs(local) - obs_half[3 * b + i]
-                if e > 0.0:
-                    d2 += e * e
-            far[f] = d2 > bound_r2[f]
-        for j in range(obs.shape[0]):
-            sp = obs[j]
-            l = obs_link[j]
-            if near[l, b] or (b == nb - 1 and not obs_ground[j]) or far[frame[sp]]:
-                continue
-            d2 = 0.0
-            for i in range(3):
-                local = M[b, i, 0] * W[sp, 0] + M[b, i, 1] * W[sp, 1] + M[b, i, 2] * W[sp, 2] + M[b, i, 3]
-                e = abs(local) - obs_half[3 * b + i]
-                if e > 0.0:
-                    d2 += e * e
-            if d2 <= obs_r2[j]:
-                near[l, b] = True
-    for l in range(n_links):
-        for b in range(nb):
-            if not near[l, b]:
-                continue
-            f = link_frame[l]
-            r0 = 3 * f
-            if b == nb - 1:  # the ground: robot.py's test, the lowest vertex's height
-                low = _lowest(F, r0, vstart[l], vstart[l + 1], verts)
-                if low < -ground_tolerance:
-                    return COLLIDING
-                if low <= ground_tolerance:
-                    undecided = True
-                    if rec is not None:
-                        rec[l * nb + b] = 1
-                continue
-            hx, hy, hz = obs_half[3 * b], obs_half[3 * b + 1], obs_half[3 * b + 2]
-            # The link's support planes first: no vertex loop. A box beyond one of them
-            # holds no vertex (support[d] is the largest vertex coordinate along dirs[d], the
-            # box starts more than gap further), so none deeper than depth inside it: the
-            # vertex loop below could neither certify a collision nor change `separated`.
-            if _box_beyond_support(F, r0, M, b, hx, hy, hz, dstart[l], dstart[l + 1], dirs, support, gap, B):
-                continue
-            lo0, lo1, lo2 = 1e300, 1e300, 1e300
-            hi0, hi1, hi2 = -1e300, -1e300, -1e300
-            kind = kinds[b]
-            for v in range(vstart[l], vstart[l + 1]):
-                px = F[r0, 0] * verts[v, 0] + F[r0, 1] * verts[v, 1] + F[r0, 2] * verts[v, 2] + F[r0, 3]
-                py = F[r0 + 1, 0] * verts[v, 0] + F[r0 + 1, 1] * verts[v, 1] + F[r0 + 1, 2] * verts[v, 2] + F[r0 + 1, 3]
-                pz = F[r0 + 2, 0] * verts[v, 0] + F[r0 + 2, 1] * verts[v, 1] + F[r0 + 2, 2] * verts[v, 2] + F[r0 + 2, 3]
-                x = M[b, 0, 0] * px + M[b, 0, 1] * py + M[b, 0, 2] * pz + M[b, 0, 3]
-                y = M[b, 1, 0] * px + M[b, 1, 1] * py + M[b, 1, 2] * pz + M[b, 1, 3]
-                z = M[b, 2, 0] * px + M[b, 2, 1] * py + M[b, 2, 2] * pz + M[b, 2, 3]
-                if kind == 0:
-                    if abs(x) < hx - depth and abs(y) < hy - depth and abs(z) < hz - depth:
-                        return COLLIDING
-                elif kind == 1:
-                    rr = hx - depth
-                    if rr > 0.0 and x * x + y * y < rr * rr and abs(z) < hz - depth:
-                        return COLLIDING
-                lo0, hi0 = min(lo0, x), max(hi0, x)
-                lo1, hi1 = min(lo1, y), max(hi1, y)
-                lo2, hi2 = min(lo2, z), max(hi2, z)
-                P[v - vstart[l], 0], P[v - vstart[l], 1], P[v - vstart[l], 2] = x, y, z
-            separated = (lo0 > hx + gap or hi0 < -hx - gap or lo1 > hy + gap or hi1 < -hy - gap
-                         or lo2 > hz + gap or hi2 < -hz - gap)
-            if not separated:
-                if kind == 0 and _corner_inside(F, r0, M, b, hx, hy, hz, fstart[l], fstart[l + 1], facets, depth):
-                    return COLLIDING
-                # The exact distance's lower bound (GJK's best separating axis) to the box (a
-                # cylinder's and a prism's bounding box: farther from the link than the shape)
-                # certifies the pair free beyond hull_gap (see broad_phase.HULL_GAP).
-                n_points = vstart[l + 1] - vstart[l]
-                if _gjk(P[:n_points], P, 0, hx, hy, hz, hull_gap, hull_gap, 0.0, S)[0] > hull_gap:
-                    continue
-                # PyBullet's box or cylinder is its core (the shape shrunk by core) grown by
-                # core: a mesh link (margin 1 mm) closer than contact_gap to the core touches it
-                # (see broad_phase.CERTAIN_CONTACT; not a prism, of which only the box is known).
-                if kind <= 1 and mesh_link[l] and _gjk(P[:n_points], P, kind, hx - core, hy - core, hz - core,
-                                                      contact_gap, contact_gap, 0.0, S)[1] <= contact_gap:
-                    return COLLIDING
-                undecided = True
-                if rec is not None:
-                    rec[l * nb + b] = 1
+    _boxes(q[0], obs_h, M)
+    near = _near(F, M, W, n_links, obs, obs_link, obs_ground, obs_r2, obs_half, frame, bound_centre, bound_r2)
+    verdict = _link_boxes(F, M, near, link_frame, vstart, verts, dstart, dirs, support, fstart, facets, obs_half, kinds,
+                          mesh_link, gap, depth, ground_tolerance, contact_gap, core, hull_gap, B, P, S, rec)
+    if verdict == COLLIDING:
+        return COLLIDING
+    undecided = undecided or verdict == UNDECIDED
+    # The self pairs of spheres, then of links (each pair of links tested once).
     hulls = np.zeros((n_links, n_links), dtype=np.int8)  # self pairs of links: 1 apart, 2 not shown
-    top = forearm_top[_cell(H + q[3], m)] + top_margin if forearm_top.shape[0] else 0.0
+    m = tables.shape[1]
+    top = forearm_top[_cell(HALF_PI + q[3], m)] + top_margin if forearm_top.shape[0] else 0.0
     c6 = _cell(q[5], m)
     for p in range(self_a.shape[0]):
         a, b = self_a[p], self_b[p]
@@ -510,27 +599,13 @@ def _classify(q, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_ha
                     continue
             la, lb = sphere_link[a], sphere_link[b]
             if hulls[la, lb] == 0:
-                fa, fb = link_frame[la], link_frame[lb]
-                apart = (_hulls_apart(F, fa, fb, vstart[lb], vstart[lb + 1], verts, dstart[la], dstart[la + 1],
-                                      dirs, support, top_margin, R, P)
-                         or _hulls_apart(F, fb, fa, vstart[la], vstart[la + 1], verts, dstart[lb], dstart[lb + 1],
-                                         dirs, support, top_margin, R, P))
-                if not apart and (
-                        _points_inside(F, fa, fb, vstart[lb], vstart[lb + 1], verts, fstart[la], fstart[la + 1], facets, depth, R)
-                        or _points_inside(F, fb, fa, vstart[la], vstart[la + 1], verts, fstart[lb], fstart[lb + 1], facets, depth, R)):
-                    return COLLIDING  # a point of one hull deep inside the other: they overlap
-                # Both support tests ran: P holds la's points in fb's frame, where lb's are.
-                # GJK's separating axis certifies the hulls apart beyond hull_self_gap; for the
-                # forearm against wrist_2 or wrist_3 (the pairs measured: pair_plane 5 or 6, below
-                # contact_frames, the gripper's frame), points closer than self_contact_gap certify a contact.
-                if not apart:
-                    arm = 0 <= pair_plane[p] < contact_frames
-                    lower, upper = _gjk(P[:vstart[la + 1] - vstart[la]], verts[vstart[lb]:vstart[lb + 1]], 2, 0.0, 0.0, 0.0,
-                                        hull_self_gap, self_contact_gap if arm else hull_self_gap, 0.0, S)
-                    if arm and upper <= self_contact_gap:
-                        return COLLIDING
-                    apart = lower > hull_self_gap
-                hulls[la, lb] = 1 if apart else 2
+                # the pairs measured for a contact: pair_plane 5 or 6, below contact_frames, the gripper's frame
+                arm = 0 <= pair_plane[p] < contact_frames
+                verdict = _hull_pair(F, la, lb, arm, link_frame, vstart, verts, dstart, dirs, support, fstart, facets,
+                                     top_margin, depth, hull_self_gap, self_contact_gap, R, P, S)
+                if verdict == COLLIDING:
+                    return COLLIDING
+                hulls[la, lb] = 1 if verdict == FREE else 2
             if hulls[la, lb] == 2:
                 undecided = True  # keep looking: a collision certified further on still decides
                 if rec is not None:
