@@ -450,8 +450,19 @@ class BroadPhase:
         self.ground_links = np.asarray(ground_links, dtype=int)
         if sorted(self.ground_links.tolist()) != sorted(self.obstacle_links.tolist()):
             raise ValueError("the broad phase tests the same links against the obstacles and the ground")
+        hulls = self._spheres(looseness, most)
+        self._planes(hulls)
+        self._sphere_pairs()
+        self._k_robot = self._packed()
+        self._record_maps()
+        self.set_obstacles(())
 
-        # Spheres, grouped by link in link order.
+    # ------------------------------------------------------------------ the robot's tests, built once
+
+    def _spheres(self, looseness: float, most: int) -> dict[int, np.ndarray]:
+        """The links' spheres, grouped by link in link order, and those tested against the
+        obstacles and the ground; returns each carrier frame's vertices (its links' hulls)."""
+        shapes = self.shapes
         centres, radii, link = [], [], []
         for k, shape in enumerate(shapes):
             c, r = enclosing_spheres(shape.vertices, looseness, most)
@@ -471,7 +482,10 @@ class BroadPhase:
         self._obs = _index(np.concatenate([np.flatnonzero(self.link == k) for k in self.obstacle_links]))
         self._obs_r2 = self.radius[self._obs] ** 2
         self._obs_link = self.link[self._obs]
+        return hulls
 
+    def _planes(self, hulls: dict[int, np.ndarray]) -> None:
+        """The support tables (see the module docstring) and the self pairs their planes separate."""
         # Ground. The table frames (carrying one ground link each) are bounded by their table;
         # for the others, spheres, then the vertices of the frames whose spheres are near.
         self._tables: dict[int, list] = {}
@@ -505,6 +519,10 @@ class BroadPhase:
             if (fa == 0 and fb in self._tables) or (fa == _FOREARM and fb in self._wrist_bottoms):
                 self._plane_pairs.setdefault((fa, fb), []).append(i)
         self._wrist_bottoms = {f: v for f, v in self._wrist_bottoms.items() if (_FOREARM, f) in self._plane_pairs}
+
+    def _sphere_pairs(self) -> None:
+        """The pairs of spheres of each self pair of links, but the base's with a table frame
+        (their plane alone tests them: the spheres never clear the upper arm)."""
         ia, ib, starts, ids = [], [], [], []
         for i, (a, b) in enumerate(zip(self.self_a, self.self_b)):
             if self._self_frames[i][0] == 0 and self._self_frames[i] in self._plane_pairs:
@@ -518,7 +536,10 @@ class BroadPhase:
         self._self_starts = np.array(starts, dtype=int)
         self._self_ids = np.array(ids, dtype=int)  # the self pair of each group of sphere pairs
         self._self_r2 = (self.radius[self._self_a] + self.radius[self._self_b]) ** 2
-        # The compiled first test (:mod:`.sphere_kernel`) reads these.
+
+    def _packed(self) -> tuple[np.ndarray, np.ndarray]:
+        """The robot's arrays as the compiled kernel (:mod:`.sphere_kernel`) reads them, packed."""
+        shapes = self.shapes
         self._k_centre = np.ascontiguousarray(self.centre)
         self._k_frame = self.frame.astype(np.int64)
         self._k_obs = np.arange(len(self.radius))[self._obs].astype(np.int64)
@@ -553,7 +574,7 @@ class BroadPhase:
                 self._k_wrist_table[f] = len(wrist_tables)
                 wrist_tables.append(table)
         self._k_wrist_tables = np.array(wrist_tables, dtype=float).reshape(-1, _TABLE_SIZE)
-        self._k_robot = sphere_kernel.pack(
+        return sphere_kernel.pack(
             centre=self._k_centre, frame=self._k_frame, obs=self._k_obs,
             obs_link=self._k_obs_link, obs_ground=self._k_obs_ground, obs_r2=self._obs_r2, link_frame=self._k_link_frame,
             vstart=self._k_vstart, verts=self._k_verts, dstart=self._k_dstart, dirs=self._k_dirs,
@@ -567,8 +588,6 @@ class BroadPhase:
             mesh_link=[s.mesh for s in shapes], contact_gap=CERTAIN_CONTACT,
             core=OBSTACLE_CORE, hull_gap=HULL_GAP, hull_self_gap=HULL_SELF_GAP,
         )
-        self._record_maps()
-        self.set_obstacles(())
 
     # ------------------------------------------------------------------ obstacles
 

@@ -324,20 +324,11 @@ def read_log(path: str | os.PathLike) -> list[dict]:
     return [{k: t[k][i] for k in LOG_COLUMNS[:-1]} for i in range(len(t["episode"]))]
 
 
-def train(config: TrainConfig, on_episode=None) -> TrainResult:
-    """Runs (or resumes) PPO until `config.episodes` episodes have finished; see the module docstring."""
-    import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+def _resume_or_start(config: TrainConfig, ckpt: Path, log_path: Path) -> tuple[dict | None, dict, int, str, list[float] | None, list[dict]]:
+    """(meta, fixed, std_every, init_mean, mean_init, rows): the checkpoint's settings and episodes
+    where `ckpt` exists (the config may only repeat them), else the config's and none."""
+    from .ppo import STD_EVERY
 
-    from .ppo import STD_EVERY, McPolicy, StdSchedule, build_ppo, std_at, without_sb3_log
-
-    torch.set_num_threads(1)
-    if config.variant not in VARIANTS:
-        raise TrainingError(f"unknown variant {config.variant!r}; expected one of {', '.join(VARIANTS)}")
-    folder = config.folder
-    ckpt, log_path = folder / "checkpoint.zip", folder / "episodes.parquet"
     meta = read_meta(ckpt) if ckpt.exists() else None
     if meta is not None:
         if meta["variant"] != config.variant:
@@ -366,17 +357,40 @@ def train(config: TrainConfig, on_episode=None) -> TrainResult:
         init_mean = config.init_mean or "tuned"
         mean_init = resolve_mean_init(config.variant, init_mean)
         rows = []
-    folder.mkdir(parents=True, exist_ok=True)
-    done0 = len(rows)
+    return meta, fixed, every, init_mean, mean_init, rows
+
+
+def _vec_env(config: TrainConfig, fixed: dict):
+    """The environments the run steps: Ray actors, one in this process, or a worker process each."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
     factory = _EnvFactory(config.variant, fixed, config.setup)
     if config.executor == "ray":
         from .ray_vec_env import RayVecEnv
 
-        vec = RayVecEnv([factory] * config.workers, config.address)
-    elif config.workers == 1:
-        vec = DummyVecEnv([factory])
-    else:
-        vec = SubprocVecEnv([factory] * config.workers, start_method="forkserver")
+        return RayVecEnv([factory] * config.workers, config.address)
+    if config.workers == 1:
+        return DummyVecEnv([factory])
+    return SubprocVecEnv([factory] * config.workers, start_method="forkserver")
+
+
+def train(config: TrainConfig, on_episode=None) -> TrainResult:
+    """Runs (or resumes) PPO until `config.episodes` episodes have finished; see the module docstring."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+
+    from .ppo import McPolicy, StdSchedule, build_ppo, std_at, without_sb3_log
+
+    torch.set_num_threads(1)
+    if config.variant not in VARIANTS:
+        raise TrainingError(f"unknown variant {config.variant!r}; expected one of {', '.join(VARIANTS)}")
+    folder = config.folder
+    ckpt, log_path = folder / "checkpoint.zip", folder / "episodes.parquet"
+    meta, fixed, every, init_mean, mean_init, rows = _resume_or_start(config, ckpt, log_path)
+    folder.mkdir(parents=True, exist_ok=True)
+    done0 = len(rows)
+    vec = _vec_env(config, fixed)
     env_seed = int(np.random.SeedSequence([config.seed, done0]).generate_state(1)[0] % 2**31)
     overrides = {k: v for k, v in (("n_steps", config.n_steps), ("batch_size", config.batch_size)) if v is not None}
     try:
