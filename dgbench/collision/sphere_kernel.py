@@ -304,8 +304,9 @@ def _gjk(A, Bp, mode, hx, hy, hz, certify, give_up, tolerance, W):
 # counting): as calls, each array a part takes would cost an atomic increment and decrement of
 # its reference count every configuration, some 70 in all, 10 to 15 % of a free configuration's
 # time (benchmarks/kernel.py). LLVM inlined them either way, and there is no fastmath: the
-# arithmetic is the same instructions. A part takes fewer than 30 arguments (Python 3.11 passes
-# more as *args, which numba's inlining refuses).
+# arithmetic is the same instructions. Even inlined, the loop over the (link, box) pairs as a
+# part (18 arrays) cost 2 %: it stays in _classify. A part takes fewer than 30 arguments
+# (Python 3.11 passes more as *args, which numba's inlining refuses).
 @njit(cache=True, nogil=True, inline="always")
 def _over_base(q, F, table_frames, tables, above_base, link_frame, vstart, verts, ground_tolerance, nb, rec):
     """The support tables' test: FREE when each table frame (upper arm, forearm, wrist_1) is
@@ -421,62 +422,6 @@ def _vertices_in_box(F, r0, M, b, kind, hx, hy, hz, v0, v1, verts, gap, depth, P
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _link_boxes(F, M, near, link_frame, vstart, verts, dstart, dirs, support, fstart, facets, obs_half, kinds, mesh_link,
-                gap, depth, ground_tolerance, contact_gap, core, hull_gap, B, P, S, rec):
-    """FREE, COLLIDING or UNDECIDED over the (link, box) pairs whose spheres come near
-    (near[l, b]; the ground: the last box), see :func:`_classify`; the pairs left UNDECIDED
-    are recorded. The pairs' loop is here, not in a function called per pair: each array an
-    inner call takes costs a reference count's increment and decrement a call."""
-    nb = M.shape[0]
-    verdict = FREE
-    for l in range(near.shape[0]):
-        r0 = 3 * link_frame[l]
-        for b in range(nb):
-            if not near[l, b]:
-                continue
-            if b == nb - 1:  # the ground: robot.py's test, the lowest vertex's height
-                low = _lowest(F, r0, vstart[l], vstart[l + 1], verts)
-                if low < -ground_tolerance:
-                    return COLLIDING
-                if low <= ground_tolerance:
-                    verdict = UNDECIDED
-                    if rec is not None:
-                        rec[l * nb + b] = 1
-                continue
-            hx, hy, hz = obs_half[3 * b], obs_half[3 * b + 1], obs_half[3 * b + 2]
-            # The link's support planes first: no vertex loop. A box beyond one of them
-            # holds no vertex (support[d] is the largest vertex coordinate along dirs[d], the
-            # box starts more than gap further), so none deeper than depth inside it: the
-            # vertex loop could neither certify a collision nor separate the pair.
-            if _box_beyond_support(F, r0, M, b, hx, hy, hz, dstart[l], dstart[l + 1], dirs, support, gap, B):
-                continue
-            kind = kinds[b]
-            v = _vertices_in_box(F, r0, M, b, kind, hx, hy, hz, vstart[l], vstart[l + 1], verts, gap, depth, P)
-            if v == COLLIDING:
-                return COLLIDING
-            if v == FREE:
-                continue
-            if kind == 0 and _corner_inside(F, r0, M, b, hx, hy, hz, fstart[l], fstart[l + 1], facets, depth):
-                return COLLIDING
-            # The exact distance's lower bound (GJK's best separating axis) to the box (a
-            # cylinder's and a prism's bounding box: farther from the link than the shape)
-            # certifies the pair free beyond hull_gap (see broad_phase.HULL_GAP).
-            n_points = vstart[l + 1] - vstart[l]
-            if _gjk(P[:n_points], P, 0, hx, hy, hz, hull_gap, hull_gap, 0.0, S)[0] > hull_gap:
-                continue
-            # PyBullet's box or cylinder is its core (the shape shrunk by core) grown by
-            # core: a mesh link (margin 1 mm) closer than contact_gap to the core touches it
-            # (see broad_phase.CERTAIN_CONTACT; not a prism, of which only the box is known).
-            if kind <= 1 and mesh_link[l] and _gjk(P[:n_points], P, kind, hx - core, hy - core, hz - core,
-                                                  contact_gap, contact_gap, 0.0, S)[1] <= contact_gap:
-                return COLLIDING
-            verdict = UNDECIDED
-            if rec is not None:
-                rec[l * nb + b] = 1
-    return verdict
-
-
-@njit(cache=True, nogil=True, inline="always")
 def _hull_pair(F, la, lb, arm, link_frame, vstart, verts, dstart, dirs, support, fstart, facets, top_margin, depth,
                hull_self_gap, self_contact_gap, R, P, S):
     """FREE (apart), COLLIDING or UNDECIDED for the hulls of links la and lb (see
@@ -577,11 +522,51 @@ def _classify(q, centre, frame, obs, obs_link, obs_ground, obs_r2, obs_h, obs_ha
     M = np.empty((nb, 3, 4))
     _boxes(q[0], obs_h, M)
     near = _near(F, M, W, n_links, obs, obs_link, obs_ground, obs_r2, obs_half, frame, bound_centre, bound_r2)
-    verdict = _link_boxes(F, M, near, link_frame, vstart, verts, dstart, dirs, support, fstart, facets, obs_half, kinds,
-                          mesh_link, gap, depth, ground_tolerance, contact_gap, core, hull_gap, B, P, S, rec)
-    if verdict == COLLIDING:
-        return COLLIDING
-    undecided = undecided or verdict == UNDECIDED
+    # The (link, box) pairs whose spheres come near; the ground is the last box.
+    for l in range(n_links):
+        r0 = 3 * link_frame[l]
+        for b in range(nb):
+            if not near[l, b]:
+                continue
+            if b == nb - 1:  # the ground: robot.py's test, the lowest vertex's height
+                low = _lowest(F, r0, vstart[l], vstart[l + 1], verts)
+                if low < -ground_tolerance:
+                    return COLLIDING
+                if low <= ground_tolerance:
+                    undecided = True
+                    if rec is not None:
+                        rec[l * nb + b] = 1
+                continue
+            hx, hy, hz = obs_half[3 * b], obs_half[3 * b + 1], obs_half[3 * b + 2]
+            # The link's support planes first: no vertex loop. A box beyond one of them
+            # holds no vertex (support[d] is the largest vertex coordinate along dirs[d], the
+            # box starts more than gap further), so none deeper than depth inside it: the
+            # vertex loop could neither certify a collision nor separate the pair.
+            if _box_beyond_support(F, r0, M, b, hx, hy, hz, dstart[l], dstart[l + 1], dirs, support, gap, B):
+                continue
+            kind = kinds[b]
+            v = _vertices_in_box(F, r0, M, b, kind, hx, hy, hz, vstart[l], vstart[l + 1], verts, gap, depth, P)
+            if v == COLLIDING:
+                return COLLIDING
+            if v == FREE:
+                continue
+            if kind == 0 and _corner_inside(F, r0, M, b, hx, hy, hz, fstart[l], fstart[l + 1], facets, depth):
+                return COLLIDING
+            # The exact distance's lower bound (GJK's best separating axis) to the box (a
+            # cylinder's and a prism's bounding box: farther from the link than the shape)
+            # certifies the pair free beyond hull_gap (see broad_phase.HULL_GAP).
+            n_points = vstart[l + 1] - vstart[l]
+            if _gjk(P[:n_points], P, 0, hx, hy, hz, hull_gap, hull_gap, 0.0, S)[0] > hull_gap:
+                continue
+            # PyBullet's box or cylinder is its core (the shape shrunk by core) grown by
+            # core: a mesh link (margin 1 mm) closer than contact_gap to the core touches it
+            # (see broad_phase.CERTAIN_CONTACT; not a prism, of which only the box is known).
+            if kind <= 1 and mesh_link[l] and _gjk(P[:n_points], P, kind, hx - core, hy - core, hz - core,
+                                                  contact_gap, contact_gap, 0.0, S)[1] <= contact_gap:
+                return COLLIDING
+            undecided = True
+            if rec is not None:
+                rec[l * nb + b] = 1
     # The self pairs of spheres, then of links (each pair of links tested once).
     hulls = np.zeros((n_links, n_links), dtype=np.int8)  # self pairs of links: 1 apart, 2 not shown
     m = tables.shape[1]
