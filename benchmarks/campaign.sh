@@ -21,7 +21,7 @@
 #   table       random, grid_search, bo, online_ik, online_reachability x 4 setups x 2,000 trials
 #               (needs grid/refine and bo; iteration rows of the first 50 trials only)
 #   obstacles   grid_search and random on blocks_0 ... blocks_9, 500 trials each (needs refine)
-#   fig5        around the tuned pair on blocks_3_6 and cluttered_household, 300 trials a point
+#   params      each meta-parameter around the tuned pair on blocks_3_6 and cluttered_household, 300 trials a point
 #   score       LEADERBOARD.md and its figure
 #   status      trials stored per run (table and mc table) and training's episodes; changes nothing
 #   pending     packs the runs in progress and prints the outputs main has to commit (commits nothing)
@@ -101,9 +101,9 @@ step_obstacles() {
   dg sweep obstacles --agent grid_search --agent random --trials 500 --workers "$W" \
     --out results/sweeps/obstacles --figure "$MAIN/docs/obstacles.png"
 }
-step_fig5() {
+step_params() {
   for s in blocks_3_6 cluttered_household; do
-    dg sweep fig5 --setup "$s" --trials 300 --workers "$W" --out results/sweeps/fig5 \
+    dg sweep params --setup "$s" --trials 300 --workers "$W" --out results/sweeps/fig5 \
       --figure "$MAIN/docs/fig5_$s.png" --with "$MAIN/results"
   done
 }
@@ -198,7 +198,7 @@ for step in "$@"; do
   case "$step" in
     pending) (pending) ;;
     status) status ;;
-    grid|refine|bo|table|obstacles|fig5|score|train_tl|train_t|train_l|export|mc_table) echo "== $step ($(date -u +%H:%M) UTC)"; "step_$step" ;;
+    grid|refine|bo|table|obstacles|params|score|train_tl|train_t|train_l|export|mc_table) echo "== $step ($(date -u +%H:%M) UTC)"; "step_$step" ;;
     *) echo "unknown step $step" >&2; exit 2 ;;
   esac
 done
