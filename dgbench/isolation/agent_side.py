@@ -48,18 +48,19 @@ def main(argv: list[str]) -> int:
     scratch = Path(config["scratch"])
     scratch.mkdir(parents=True, exist_ok=True)
     os.environ["TMPDIR"] = str(scratch)  # tempfile's folder: the one place the agent may write
-    confined = confine(scratch, int(config["memory_bytes"]), int(config["cpu_seconds"]))
+    confined = confine(scratch, int(config["memory_bytes"]), int(config["cpu_seconds"]), int(config.get("max_processes", 0)))
+    # Before any of the agent's code runs, so that the report is this module's, not the agent's:
+    control.send_json({"op": "confined", "enforced": confined.enforced, "skipped": confined.skipped,
+                       "reasons": confined.reasons})
     from .. import plugins  # after confine: resolving an agent runs its module's code
-
-    limits = {"enforced": confined.enforced, "skipped": confined.skipped}
     try:
         if config["mode"] == "list":
-            control.send_json({"op": "listed", "agents": _listing(plugins), **limits})
+            control.send_json({"op": "listed", "agents": _listing(plugins)})
             return 0
         if config["mode"] == "prepare":
             chosen = plugins.prepare_agent(config["spec"], config["params"], check=True)
             control.send_json({"op": "prepared", "name": chosen.name, "params": [list(p) for p in chosen.params],
-                             "origin": chosen.origin, **limits})
+                             "origin": chosen.origin})
             return 0
         agent = plugins.make_agent(config["spec"], dict(config["params"]))
     except AgentError as e:
@@ -68,7 +69,7 @@ def main(argv: list[str]) -> int:
     except BaseException as e:  # noqa: BLE001  (what make_agent does not name: report it, do not hang the host)
         control.send_json({"op": "agent_error", "agent": str(config["spec"]), "message": f"{type(e).__name__}: {e}"})
         return 1
-    control.send_json({"op": "ready", **limits})
+    control.send_json({"op": "ready"})
     signal.signal(signal.SIGCHLD, signal.SIG_IGN)  # episodes' children reap themselves
     while True:
         try:

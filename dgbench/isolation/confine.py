@@ -1,10 +1,12 @@
 """What the agent's process may not do, enforced by the Linux kernel before the agent's code loads.
 
-`confine` applies, in this order, and reports what took effect (`Confinement.enforced`):
+`confine` applies, in this order, and reports what took effect (`Confinement.enforced`, short
+stable names; `Confinement.skipped` with `Confinement.reasons` for what did not):
 
 * a new session (process group) of its own, and death with its parent (``PR_SET_PDEATHSIG``);
 * resource limits: address space (``RLIMIT_AS``, the memory limit), CPU seconds per process
-  (``RLIMIT_CPU``, a backstop for a process that escapes the per-decision allowance), no core files;
+  (``RLIMIT_CPU``, a backstop for a process that escapes the per-decision allowance), no core files,
+  and, where the host has no cgroup for the agent's tree, a process count (``RLIMIT_NPROC``);
 * ``PR_SET_NO_NEW_PRIVS``, and no capabilities (bounding set dropped, then all sets emptied),
   so that a root user's agent cannot raise its limits back or reach other users' files;
 * Landlock (Linux >= 5.13): writes, file creation and removal only beneath the scratch folder
@@ -12,8 +14,9 @@
   abstract unix sockets of processes outside the agent's own; Landlock also refuses ``ptrace``
   and ``/proc/<pid>/mem`` of processes outside the domain. Reads stay allowed (Python must import).
 
-Where a mechanism is missing (another OS, an old kernel), it is skipped and said so: the
-separate process and the wire format (`wire`) still isolate the simulator's memory.
+This is the second layer: the first is the container (`container`) and the cgroup (`cgroup`) the
+host puts the process in. Where a mechanism is missing (another OS, an old kernel), it is skipped
+and said so: the separate process and the wire format (`wire`) still isolate the simulator's memory.
 """
 
 from __future__ import annotations
@@ -57,8 +60,13 @@ class _CapData(ctypes.Structure):
 
 @dataclass
 class Confinement:
-    enforced: list[str] = field(default_factory=list)
-    skipped: list[str] = field(default_factory=list)
+    enforced: list[str] = field(default_factory=list)  # e.g. "no_new_privs", "landlock:fs"
+    skipped: list[str] = field(default_factory=list)  # the same names
+    reasons: dict[str, str] = field(default_factory=dict)  # skipped name -> why
+
+    def skip(self, name: str, why: str) -> None:
+        self.skipped.append(name)
+        self.reasons[name] = why
 
 
 def _libc():
@@ -73,11 +81,13 @@ def die_with_parent() -> None:
         _libc().prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
 
 
-def confine(scratch: Path, memory_bytes: int, cpu_seconds: int) -> Confinement:
-    """Confines this process (and what it forks) for good; call before loading the agent."""
+def confine(scratch: Path, memory_bytes: int, cpu_seconds: int, max_processes: int = 0) -> Confinement:
+    """Confines this process (and what it forks) for good; call before loading the agent.
+    ``max_processes`` > 0 sets RLIMIT_NPROC (the fallback where the host has no pids cgroup)."""
     out = Confinement()
     if not sys.platform.startswith("linux"):
-        out.skipped.append(f"{sys.platform}: no confinement beyond the separate process")
+        for name in ("rlimits", "no_new_privs", "capabilities", "landlock:fs"):
+            out.skip(name, f"{sys.platform}: no confinement beyond the separate process")
         return out
     libc = _libc()
     try:
@@ -85,13 +95,21 @@ def confine(scratch: Path, memory_bytes: int, cpu_seconds: int) -> Confinement:
     except OSError:
         pass  # already a session leader
     die_with_parent()
-    out.enforced.append("own session; dies with its parent")
+    out.enforced.append("die_with_parent")
     resource.setrlimit(resource.RLIMIT_AS, (memory_bytes, memory_bytes))
     resource.setrlimit(resource.RLIMIT_CPU, (cpu_seconds, cpu_seconds))
     resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
-    out.enforced.append(f"address space <= {memory_bytes / 2**30:g} GiB, <= {cpu_seconds} CPU s per process (rlimits)")
+    out.enforced.append("rlimits")  # address space and CPU seconds per process, no core files
+    if max_processes > 0:
+        resource.setrlimit(resource.RLIMIT_NPROC, (max_processes, max_processes))
+        if os.getuid() == 0:  # the kernel exempts root from RLIMIT_NPROC
+            out.skip("rlimit:nproc", "the agent's process runs as root, which RLIMIT_NPROC does not limit")
+        else:
+            out.enforced.append("rlimit:nproc")
     if libc.prctl(_PR_SET_NO_NEW_PRIVS, 1, 0, 0, 0) != 0:
-        out.skipped.append("no_new_privs: " + os.strerror(ctypes.get_errno()))
+        out.skip("no_new_privs", os.strerror(ctypes.get_errno()))
+    else:
+        out.enforced.append("no_new_privs")
     _drop_capabilities(libc, out)
     _landlock(libc, scratch, out)
     return out
@@ -102,15 +120,15 @@ def _drop_capabilities(libc, out: Confinement) -> None:
         libc.prctl(_PR_CAPBSET_DROP, cap, 0, 0, 0)  # EINVAL past the last capability, EPERM without CAP_SETPCAP
     data = (_CapData * 2)()
     if libc.capset(ctypes.byref(_CapHeader(0x20080522, 0)), data) != 0:
-        out.skipped.append("capabilities: " + os.strerror(ctypes.get_errno()))
+        out.skip("capabilities", os.strerror(ctypes.get_errno()))
     else:
-        out.enforced.append("no capabilities")
+        out.enforced.append("capabilities")
 
 
 def _landlock(libc, scratch: Path, out: Confinement) -> None:
     abi = libc.syscall(_SYS_CREATE_RULESET, None, ctypes.c_size_t(0), _CREATE_RULESET_VERSION)
     if abi < 1:
-        out.skipped.append("Landlock unavailable (" + os.strerror(ctypes.get_errno()) + "): writes are not restricted")
+        out.skip("landlock:fs", "Landlock unavailable (" + os.strerror(ctypes.get_errno()) + "): writes are not restricted")
         return
     fs = sum(_FS.values()) | (_REFER if abi >= 2 else 0) | (_TRUNCATE if abi >= 3 else 0) | (_IOCTL_DEV if abi >= 5 else 0)
     net = _NET_BIND_TCP | _NET_CONNECT_TCP if abi >= 4 else 0
@@ -119,7 +137,7 @@ def _landlock(libc, scratch: Path, out: Confinement) -> None:
     size = 24 if abi >= 6 else 16 if abi >= 4 else 8
     ruleset = libc.syscall(_SYS_CREATE_RULESET, ctypes.byref(attr), ctypes.c_size_t(size), 0)
     if ruleset < 0:
-        out.skipped.append("Landlock ruleset: " + os.strerror(ctypes.get_errno()))
+        out.skip("landlock:fs", "Landlock ruleset: " + os.strerror(ctypes.get_errno()))
         return
     try:
         file_rights = _FS["write_file"] | (_TRUNCATE if abi >= 3 else 0) | (_IOCTL_DEV if abi >= 5 else 0)
@@ -134,13 +152,16 @@ def _landlock(libc, scratch: Path, out: Confinement) -> None:
         if libc.syscall(_SYS_RESTRICT_SELF, ruleset, 0) != 0:
             raise OSError(ctypes.get_errno(), "landlock_restrict_self")
     except OSError as e:
-        out.skipped.append(f"Landlock: {e}")
+        out.skip("landlock:fs", f"Landlock: {e}")
         return
     finally:
         os.close(ruleset)
-    what = f"writes only beneath {scratch} (Landlock ABI {abi})"
+    out.enforced.append("landlock:fs")  # writes only beneath the scratch folder
     if net:
-        what += "; no TCP"
+        out.enforced.append("landlock:tcp")  # no TCP bind or connect
+    else:
+        out.skip("landlock:tcp", f"Landlock ABI {abi} < 4")
     if scoped:
-        what += "; no signals, ptrace or abstract sockets beyond its own processes"
-    out.enforced.append(what)
+        out.enforced.append("landlock:scope")  # no signals or abstract sockets beyond its own processes
+    else:
+        out.skip("landlock:scope", f"Landlock ABI {abi} < 6")

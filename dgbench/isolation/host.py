@@ -21,13 +21,16 @@ passes and one far above always fails; only one near the limit can go either way
 
 from __future__ import annotations
 
+import json
 import os
+import select
 import shutil
 import signal
 import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,9 +38,9 @@ from pathlib import Path
 from ..api import AgentError, EpisodeInfo, MetaParams, Observation
 from ..api.params import RejectedAction
 from ..plugins import AgentSpec, static_identity
+from . import cgroup, container
 from .wire import Channel, Timeout, WireError, number, text
 
-_CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 _TOOLS = {"now": 0, "time_left": 0, "predict": 1, "predict_many": 1, "grasp_ik": 1, "plan": 2}
 
 
@@ -47,18 +50,25 @@ class Limits:
     rows whatever they are."""
 
     decision_timeout: float = 120.0  # s of wall clock the agent may take to answer reset() or act()
-    memory_gib: float = 4.0  # address space of the agent's process
+    memory_gib: float = 4.0  # memory of the agent's whole tree (cgroup), and address space of each process
     allowance_per_decision: float = 0.05  # s (CPU, or wall to answer) per decision, on average over the episode
     allowance_start: float = 5.0  # s on top, for reset() and the first decisions
     cpu_seconds: int = 3600  # rlimit per process: a backstop for a process that escapes the episode's count
     startup_timeout: float = 600.0  # s to import and build the agent
+    startup_cpu: float = 10.0  # CPU s the whole tree may use to import and build the agent (refused past it)
+    max_processes: int = 64  # processes and threads of the whole tree (pids cgroup; else RLIMIT_NPROC)
+    scratch_mib: int = 256  # size of the scratch tmpfs (TMPDIR, HOME), charged to the memory limit too
+    output_bytes: int = 1 << 20  # stdout + stderr kept per agent process; the rest is dropped with a note
+    close_grace: float = 5.0  # s the agent's close() and exit may take at the end before all is killed
+    container: bool = True  # bubblewrap namespaces (container.py); skipped, and said so, where unavailable
+    cgroup: bool = True  # a cgroup for the whole tree (cgroup.py); skipped, and said so, where unavailable
 
 
 def prepare(spec: str, params: dict, limits: Limits = Limits()) -> AgentSpec:
     """`plugins.prepare_agent`, but the agent's code runs only in a confined process of its own:
     its name, converted parameters and origin come from there; its identity is computed here,
     from its source file, without running it."""
-    with _Started({"mode": "prepare", "spec": spec, "params": dict(params)}, limits) as started:
+    with _Started({"mode": "prepare", "spec": spec, "params": dict(params)}, limits, _agent_files(spec, params)) as started:
         reply = started.reply
     if reply["op"] != "prepared" or not isinstance(reply.get("params"), list):
         raise WireError(f"unexpected answer to prepare: {reply.get('op')!r}")
@@ -93,26 +103,134 @@ def list_isolated(limits: Limits = Limits()) -> list[dict]:
 
 
 class _Started:
-    """The agent's process started with `config`, its first answer read (AgentError if it names one)."""
+    """The agent's process started with `config` in its container and cgroup, its first answer read
+    (AgentError if it names one, or if its start-up used more CPU than `Limits.startup_cpu`).
 
-    def __init__(self, config: dict, limits: Limits):
-        self.scratch = Path(tempfile.mkdtemp(prefix="dgbench-agent-"))
+    ``enforced``/``skipped``: what the host applied and checked from outside (namespaces compared
+    with its own, the cgroup's members, ``NoNewPrivs`` and capabilities from ``/proc``), merged with
+    what the agent's process reported of its own layer (Landlock, rlimits) before any of the
+    agent's code ran."""
+
+    def __init__(self, config: dict, limits: Limits, agent_files: list[Path] = ()):
+        self.limits, self.label = limits, str(config.get("agent_name") or config["spec"])
+        self.enforced: list[str] = []
+        self.skipped: list[str] = []
+        self.reasons: dict[str, str] = {}
+        self.scratch_dir: Path | None = None
+        self.tree: cgroup.Tree | None = None
+        self.proc: subprocess.Popen | None = None
+        self.zygote: int | None = None
+        self._readers: list[threading.Thread] = []
+        linux = sys.platform.startswith("linux")
+        binary, why = container.bwrap() if limits.container and linux else (None, "not asked for (Limits.container)")
+        if binary is not None and not container.works(binary):
+            binary, why = None, f"{binary} cannot make namespaces here (user namespaces disabled?)"
+        memory_bytes = int(limits.memory_gib * 2**30)
+        if limits.cgroup and linux:
+            self.tree, why_not = cgroup.Tree.create(memory_bytes, limits.max_processes)
+        else:
+            why_not = "not asked for (Limits.cgroup)"
         mine, theirs = socket.socketpair()
-        self.proc = subprocess.Popen([sys.executable, "-m", "dgbench.isolation.agent_side", str(theirs.fileno())],
-                                     pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL)
-        theirs.close()
+        inner = [sys.executable, "-m", "dgbench.isolation.agent_side", str(theirs.fileno())]
+        fds = [theirs.fileno()]
+        info_r = None
+        if binary is not None:
+            scratch = container.SCRATCH
+            info_r, info_w = os.pipe()
+            fds.append(info_w)
+            argv = container.command(inner, list(agent_files), limits.scratch_mib << 20, binary, info_fd=info_w)
+        else:
+            self.scratch_dir = Path(tempfile.mkdtemp(prefix="dgbench-agent-"))
+            scratch, argv = str(self.scratch_dir), inner
         self.sock = mine
-        self.channel = Channel(mine, limits.startup_timeout)
-        self.channel.send_pickle({**config, "scratch": str(self.scratch), "memory_bytes": int(limits.memory_gib * 2**30),
-                           "cpu_seconds": int(limits.cpu_seconds)})
         try:
-            self.reply = self.channel.recv_untrusted()
+            self.proc = subprocess.Popen(argv, pass_fds=fds, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                         stderr=subprocess.PIPE, preexec_fn=self.tree.join if self.tree else None)
+        except BaseException:
+            theirs.close()
+            self.close()
+            raise
+        finally:
+            if info_r is not None:
+                os.close(info_w)
+        theirs.close()
+        budget = _OutputBudget(limits.output_bytes, self.label)
+        for pipe in (self.proc.stdout, self.proc.stderr):
+            t = threading.Thread(target=budget.forward, args=(pipe,), daemon=True, name="dgbench-agent-output")
+            t.start()
+            self._readers.append(t)
+        self.zygote = _child_pid(info_r) if info_r is not None else self.proc.pid
+        self.channel = Channel(mine, limits.startup_timeout)
+        self.channel.send_pickle({**config, "scratch": scratch, "memory_bytes": memory_bytes,
+                                  "cpu_seconds": int(limits.cpu_seconds),
+                                  "max_processes": 0 if self.tree else int(limits.max_processes)})
+        self.meter = self.tree if self.tree is not None else cgroup.SessionTree(self.zygote or self.proc.pid)
+        deadline = time.monotonic() + limits.startup_timeout
+        try:
+            confined = self._first(deadline, config["spec"])
+            if confined["op"] != "confined":
+                raise WireError(f"'{confined['op']}' where 'confined' belongs")
+            self._mechanisms(confined, binary is not None, why, why_not)
+            self.reply = self._first(deadline, config["spec"])
+            self.startup_cpu = self.meter.cpu_seconds()
+            self._check_startup(config["spec"])
         except WireError as e:
             self.close()
             raise AgentError(config["spec"], f"its process did not start ({e}; exit status {self.proc.poll()})") from None
+        except AgentError:
+            self.close()
+            raise
         if self.reply["op"] == "agent_error":
             self.close()
             raise AgentError(text(self.reply, "agent", 200), text(self.reply, "message"))
+
+    def _first(self, deadline: float, spec: str) -> dict:
+        """The next message, waiting at most until ``deadline`` and while the start-up CPU stays within
+        its allowance (checked every 0.1 s, so a start-up that computes is stopped near the limit)."""
+        while not self.channel.buf and not select.select([self.sock], [], [], 0.1)[0]:
+            self._check_startup(spec)
+            if time.monotonic() > deadline:
+                raise WireError(f"no answer within {self.limits.startup_timeout:g} s (Limits.startup_timeout)")
+            if self.proc.poll() is not None:
+                break  # read what it sent before it ended, then the closed socket
+        self.sock.settimeout(max(0.1, deadline - time.monotonic()))
+        return self.channel.recv_untrusted()
+
+    def _check_startup(self, spec: str) -> None:
+        used = self.meter.cpu_seconds()
+        if used > self.limits.startup_cpu:
+            raise AgentError(spec, f"its start-up (importing and building the agent) used {used:.1f} CPU s, over the "
+                             f"start-up allowance of {self.limits.startup_cpu:g} s (Limits.startup_cpu); "
+                             "do the work in act(), where it is charged, or precompute it into a file the agent reads")
+
+    def _mechanisms(self, confined: dict, contained: bool, why_no_container: str, why_no_cgroup: str) -> None:
+        def put(name: str, ok: bool, why: str = "") -> None:
+            if name in self.enforced or name in self.skipped:
+                return
+            if ok:
+                self.enforced.append(name)
+            else:
+                self.skipped.append(name)
+                self.reasons[name] = why
+
+        pid = self.zygote
+        for ns, name in (("user", "user"), ("pid", "pid"), ("net", "net"), ("ipc", "ipc"), ("uts", "uts"), ("mnt", "mount")):
+            put(f"namespace:{name}", contained and _own_namespace(pid, ns),
+                why_no_container if not contained else f"the agent's process shares the host's {ns} namespace")
+        put("tmpfs-scratch", contained, why_no_container + f"; a folder in {tempfile.gettempdir()} instead, without a size cap")
+        in_tree = self.tree is not None and pid in self.tree.pids()
+        for c in cgroup.CONTROLLERS:
+            put(f"cgroup:{c}", in_tree, why_no_cgroup + ": RLIMIT_NPROC and the CPU of its processes found in /proc instead")
+        put("output-cap", True)
+        status = _status(pid)
+        put("no_new_privs", status.get("NoNewPrivs") == "1", "the agent's process has no_new_privs unset")
+        put("capabilities", all(int(status.get(k, "1"), 16) == 0 for k in ("CapEff", "CapPrm", "CapBnd")),
+            "the agent's process holds capabilities")
+        reasons = confined.get("reasons") if isinstance(confined.get("reasons"), dict) else {}
+        for name in confined.get("enforced") or []:
+            put(str(name)[:40], True)
+        for name in confined.get("skipped") or []:
+            put(str(name)[:40], False, str(reasons.get(name, ""))[:300])
 
     def __enter__(self):
         return self
@@ -121,17 +239,68 @@ class _Started:
         self.close()
 
     def close(self) -> None:
+        """Ends the agent's process and everything it started (a daemon or a lingering atexit handler
+        too: the whole pid namespace and cgroup are killed after a grace period), removes the cgroup."""
         self.sock.close()
-        try:
-            self.proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
+        if self.proc is not None:
+            try:
+                self.proc.wait(timeout=self.limits.close_grace)
+            except subprocess.TimeoutExpired:
+                pass
+            if self.zygote:
+                _kill_group(self.zygote)  # the pid namespace's init: the kernel kills the rest with it
             _kill_group(self.proc.pid)
+            if self.tree is not None:
+                self.tree.kill()
+            elif self.meter is not None:
+                self.meter.kill()
             self.proc.wait()
-        shutil.rmtree(self.scratch, ignore_errors=True)
+        for t in self._readers:
+            t.join(timeout=1.0)
+        if self.tree is not None:
+            self.tree.remove()
+        if self.scratch_dir is not None:
+            shutil.rmtree(self.scratch_dir, ignore_errors=True)
+
+    meter: cgroup.Tree | cgroup.SessionTree | None = None
+
+
+class _OutputBudget:
+    """What the agent's process writes to stdout and stderr, forwarded to this process's stderr up to
+    ``limit`` bytes in all; the rest is read and dropped, with one note."""
+
+    def __init__(self, limit: int, label: str):
+        self.left, self.label, self.lock = limit, label, threading.Lock()
+        self.limit, self.noted = limit, False
+
+    def forward(self, pipe) -> None:
+        fd = pipe.fileno()
+        try:
+            while chunk := os.read(fd, 1 << 16):
+                with self.lock:
+                    keep, self.left = chunk[:max(self.left, 0)], self.left - len(chunk)
+                    note = self.left < 0 and not self.noted
+                    self.noted |= note
+                try:
+                    if keep:
+                        os.write(2, keep)  # not sys.stderr: no Python lock for a forked episode to inherit held
+                    if note:
+                        os.write(2, f"\n[dgbench: agent '{self.label}' wrote more than {self.limit} bytes to "
+                                 "stdout/stderr; the rest is dropped]\n".encode())
+                except OSError:
+                    pass
+        except OSError:
+            pass
+        finally:
+            pipe.close()
 
 
 class AgentProcess:
-    """One worker's confined agent process: the agent built once, a forked child per episode."""
+    """One worker's confined agent process: the agent built once, a forked child per episode.
+
+    ``enforced``/``skipped``: the isolation mechanisms in force and those that could not be applied
+    (short stable names, e.g. "namespace:pid", "cgroup:memory", "landlock:fs"); ``reasons``: why,
+    for each skipped one."""
 
     def __init__(self, spec: AgentSpec, limits: Limits = Limits()):
         self.spec, self.limits = spec, limits
@@ -140,12 +309,13 @@ class AgentProcess:
 
     def _start(self) -> None:
         self._started = _Started({"mode": "serve", "spec": self.spec.spec, "params": dict(self.spec.params),
-                                  "agent_name": self.spec.label}, self.limits)
+                                  "agent_name": self.spec.label}, self.limits, _agent_files(self.spec.spec, self.spec.params))
         reply = self._started.reply
         if reply["op"] != "ready":
+            self._started.close()
             raise WireError(f"unexpected answer from the agent's process: {reply['op']!r}")
-        self.enforced = [str(x) for x in reply.get("enforced", [])]
-        self.skipped = [str(x) for x in reply.get("skipped", [])]
+        self.enforced, self.skipped, self.reasons = self._started.enforced, self._started.skipped, self._started.reasons
+        self.startup_cpu = self._started.startup_cpu
 
     def episode(self) -> RemoteAgent:
         """A fresh child for one episode (the process is restarted if it died)."""
@@ -154,25 +324,28 @@ class AgentProcess:
                 if self._started is not None:
                     self._started.close()
                 self._start()
+            started = self._started
             ours, theirs = socket.socketpair()
             try:
-                socket.send_fds(self._started.sock, [b"e"], [theirs.fileno()])
-                reply = self._started.channel.recv_untrusted()
+                socket.send_fds(started.sock, [b"e"], [theirs.fileno()])
+                reply = started.channel.recv_untrusted()
                 pid = int(number(reply, "pid"))
             except (OSError, WireError):
                 ours.close()
-                self._started.close()
+                started.close()
                 self._started = None
                 if attempt:
                     raise
                 continue
             finally:
                 theirs.close()
-            if _parent_of(pid) != self._started.proc.pid:  # only ever signal the process we started
+            host_pid = _host_pid(started, pid)  # the agent names its pid as its pid namespace numbers it
+            if host_pid is None:  # only ever signal a process we started
                 ours.close()
                 raise WireError(f"the agent's process named pid {pid}, which is not its child")
-            _share_a_core(pid)
-            return RemoteAgent(self.spec.label, Channel(ours, self.limits.decision_timeout), pid, self.limits)
+            _share_a_core(host_pid)
+            return RemoteAgent(self.spec.label, Channel(ours, self.limits.decision_timeout), host_pid, self.limits,
+                               started.meter)
         raise AssertionError("unreachable")
 
     def close(self) -> None:
@@ -184,10 +357,13 @@ class AgentProcess:
 class RemoteAgent:
     """One episode's agent in its child process; ``reset``/``act`` as an in-process agent's."""
 
-    def __init__(self, name: str, channel: Channel, pid: int, limits: Limits):
+    def __init__(self, name: str, channel: Channel, pid: int, limits: Limits, meter=None):
         self.name, self.channel, self.pid, self.limits = name, channel, pid, limits
         self.decisions = 0
         self.own_seconds = 0.0  # wall time spent waiting for the agent's answers (not in tools)
+        # The CPU of the agent's whole tree (`cgroup`), counted from the episode's opening on.
+        self.meter = meter
+        self.cpu0 = meter.cpu_seconds() if meter is not None else 0.0
 
     def reset(self, info: EpisodeInfo) -> None:
         self._send(("reset", info), "reset")
@@ -266,7 +442,7 @@ class RemoteAgent:
             return ("raise", (type(e).__name__, str(e)))
 
     def _check_cpu(self) -> None:
-        cpu = _cpu_seconds(self.pid) or 0.0
+        cpu = self.meter.cpu_seconds() - self.cpu0 if self.meter is not None else _cpu_seconds(self.pid) or 0.0
         allowed = self.limits.allowance_start + self.limits.allowance_per_decision * self.decisions
         if max(cpu, self.own_seconds) > allowed:
             raise AgentError(self.name, f"used {cpu:.2f} CPU s and {self.own_seconds:.2f} s to answer in {self.decisions} "
@@ -287,25 +463,71 @@ def _share_a_core(pid: int) -> None:
         pass
 
 
-def _stat(pid: int) -> list[str] | None:
+def _agent_files(spec: str, params) -> list[Path]:
+    """What the container shows the agent besides the interpreter: the folder of a ``file.py:Class``
+    spec, and the files its parameters name (a checkpoint, a tuned file), read-only."""
+    out = []
+    file_text, colon, _ = spec.rpartition(":")
+    if colon and file_text.endswith(".py"):
+        out.append(Path(file_text).expanduser().resolve().parent)
+    for _, value in (params.items() if isinstance(params, dict) else params):
+        if isinstance(value, (str, Path)) and value and len(str(value)) < 4096:
+            try:
+                p = Path(value).expanduser()
+                if p.is_file():
+                    out.append(p.resolve())
+            except (OSError, ValueError):
+                pass
+    return out
+
+
+def _child_pid(info_fd: int) -> int | None:
+    """The host pid of bwrap's child (the agent's process: the pid namespace's init), from --info-fd."""
+    data = b""
     try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rpartition(")")[2].split()
+        while select.select([info_fd], [], [], 10.0)[0]:
+            chunk = os.read(info_fd, 4096)
+            if not chunk:
+                break
+            data += chunk
+            try:
+                return int(json.loads(data)["child-pid"])
+            except (ValueError, KeyError, TypeError):
+                continue
+    finally:
+        os.close(info_fd)
+    return None
+
+
+def _host_pid(started: _Started, pid: int) -> int | None:
+    """The host's number of the zygote's child that the agent's process calls ``pid`` (NSpid)."""
+    for h in started.meter.pids() if started.meter is not None else []:
+        if cgroup.inner_pid(h) == (pid, started.zygote):
+            return h
+    return None
+
+
+def _own_namespace(pid: int | None, ns: str) -> bool:
+    try:
+        return pid is not None and os.readlink(f"/proc/{pid}/ns/{ns}") != os.readlink(f"/proc/self/ns/{ns}")
     except OSError:
-        return None
+        return False
 
 
-def _parent_of(pid: int) -> int | None:
-    fields = _stat(pid)
-    return int(fields[1]) if fields else None
+def _status(pid: int | None) -> dict[str, str]:
+    try:
+        lines = Path(f"/proc/{pid}/status").read_text().splitlines()
+    except OSError:
+        return {}
+    return {k: v.strip() for k, _, v in (line.partition(":") for line in lines)}
 
 
 def _cpu_seconds(pid: int) -> float | None:
     """utime + stime + the reaped children's, from the kernel (field 14..17 of /proc/<pid>/stat)."""
-    fields = _stat(pid)
+    fields = cgroup.stat(pid)
     if not fields:
         return None
-    return sum(int(v) for v in fields[11:15]) / _CLK_TCK
+    return sum(int(v) for v in fields[11:15]) / cgroup.CLK_TCK
 
 
 def _kill_group(pid: int) -> None:
