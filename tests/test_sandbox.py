@@ -322,8 +322,10 @@ def test_work_in_a_background_thread_between_decisions_is_counted(tmp_path):
 def test_the_driver_does_not_run_the_agents_code(tmp_path):
     marker = tmp_path / "imported"
     source = f"open({str(marker)!r}, 'a').write('x')\nfrom dgbench_agents.fixed import FixedAgent as Quiet\n"
-    with pytest.raises(Exception, match="importing .* failed: PermissionError"):
-        _file_agent(tmp_path, source, "Quiet", FAST)  # prepared in its own (confined) process, which may not write there
+    # Prepared in its own (confined) process, which may not write there: the container shows the agent's
+    # folder read-only (EROFS); without the container, Landlock refuses (EACCES).
+    with pytest.raises(Exception, match=r"importing .* failed: (PermissionError|OSError: \[Errno 30\] Read-only)"):
+        _file_agent(tmp_path, source, "Quiet", FAST)
     assert not marker.exists()
     quiet = "from dgbench_agents.fixed import FixedAgent as Quiet\n"
     spec = _file_agent(tmp_path, quiet, "Quiet", FAST)

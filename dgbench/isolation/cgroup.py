@@ -63,6 +63,9 @@ class Tree:
                 (parent / name).mkdir()
                 made[c] = parent / name
             (made["memory"] / "memory.limit_in_bytes").write_text(str(memory_bytes))
+            memsw = made["memory"] / "memory.memsw.limit_in_bytes"
+            if memsw.exists():  # swap too, where there is swap
+                memsw.write_text(str(memory_bytes))
             (made["pids"] / "pids.max").write_text(str(max_pids))
         except OSError as e:
             for d in made.values():

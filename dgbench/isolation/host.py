@@ -249,7 +249,10 @@ class _Started:
                 pass
             if self.zygote:
                 _kill_group(self.zygote)  # the pid namespace's init: the kernel kills the rest with it
-            _kill_group(self.proc.pid)
+            try:
+                self.proc.wait(timeout=5)  # bwrap reaps its child, then exits
+            except subprocess.TimeoutExpired:
+                _kill_group(self.proc.pid)
             if self.tree is not None:
                 self.tree.kill()
             elif self.meter is not None:
