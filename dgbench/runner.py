@@ -22,12 +22,14 @@ import signal
 import sys
 import time
 import traceback
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Protocol
 
 from . import __version__
+from .confinement import Sandbox, UnconfinedError, check
 from .isolation.host import AgentProcess, Limits
 from .numerics import fingerprint
 from .plugins import AgentSpec
@@ -87,6 +89,7 @@ class TrialOutput:
     trial_id: int
     row: TrialRow
     iterations: list[IterationRow]
+    sandbox: Sandbox | None = None  # what confined the agent of the worker that ran it (never part of the rows)
 
 
 class Executor(Protocol):
@@ -210,10 +213,12 @@ def _forked(episode: Callable[..., TrialOutput], trial_id: int, *args) -> TrialO
         except Exception as e:  # noqa: BLE001  (its process would not open an episode: this trial's error)
             return _error_output(w, trial_id, f"agent '{w.spec.agent_label}': its process could not open an episode: {e}")
     try:
-        return _fork_episode(w, episode, trial_id, agent, *args)
+        out = _fork_episode(w, episode, trial_id, agent, *args)
     finally:
         if w.host is not None:
             agent.finish()  # the episode's agent child, and anything it started in its group
+    # As the agent's process reports it now (`episode` restarts a process that died).
+    return replace(out, sandbox=Sandbox.in_process() if w.host is None else Sandbox.of(w.host.enforced, w.host.skipped))
 
 
 def _fork_episode(w: _Worker, episode: Callable[..., TrialOutput], trial_id: int, agent, *args) -> TrialOutput:
@@ -443,37 +448,85 @@ class RunProgress:
     total: int = 0
 
 
-def run(spec: RunSpec, n_trials: int, out_dir: str, executor: Executor, on_result: Callable[[TrialOutput, RunProgress], None] | None = None) -> ResultStore:
+def run(spec: RunSpec, n_trials: int, out_dir: str, executor: Executor, on_result: Callable[[TrialOutput, RunProgress], None] | None = None,
+        *, allow_unconfined: Iterable[str] | None = None, on_sandbox: Callable[[Sandbox], None] | None = None,
+        held: frozenset[Path] = frozenset()) -> ResultStore:
     """Runs the first `n_trials` trials not yet stored, appending as they finish; returns the
-    consolidated store."""
+    consolidated store.
+
+    What confined the agent is recorded in run.json (`confinement.Sandbox`, from the workers'
+    agent processes). With ``allow_unconfined`` (the mechanisms the caller gives up, `dgbench run
+    --allow-unconfined`), a probe agent process is started first, ``on_sandbox`` is told what it
+    has, and a sandboxed run missing any other required mechanism is refused (`UnconfinedError`)
+    before a trial runs, as is one whose worker reports such a gap later. ``held``: the lock files
+    the caller already holds (`run_lock`), not taken twice."""
     spec = resolved(spec)
     meta = RunMeta(spec.setup, spec.agent_label, spec.benchmark_version, spec.clock, _spec_text(spec), n_trials,
                    __version__, spec.numerics, spec.cost, dict(spec.agent.params), spec.iterations, spec.agent.identity)
     store = ResultStore(out_dir, spec.setup, spec.agent_label, meta)
-    with _exclusive(store):
-        return _run_locked(spec, n_trials, store, meta, executor, on_result)
+    with _exclusive(store, held):
+        return _run_locked(spec, n_trials, store, meta, executor, on_result, allow_unconfined, on_sandbox)
 
 
 class RunLockedError(RuntimeError):
     """Another process is writing the same run."""
 
 
+def lock_name(agent_spec: str, params: Mapping[str, object]) -> str:
+    """The name of a run's lock, found without running any of the agent's code, so that a second
+    run of the same command refuses before the agent's preparation: for an entry-point name, the
+    results label itself (`agent_label` of the name and the parameters as given; the runner's own
+    lock is then the same file); for ``file.py:Class``, whose label needs the class (so an import),
+    ``file~`` and a digest of the resolved file, class and parameters."""
+    import hashlib
+
+    from .api.label import agent_label
+
+    if ":" not in agent_spec:
+        return agent_label(agent_spec, dict(params))
+    file_text, _, cls = agent_spec.rpartition(":")
+    where = f"{Path(file_text).expanduser().resolve()}:{cls}|{agent_label('', dict(params))}"
+    return "file~" + hashlib.sha256(where.encode()).hexdigest()[:16]
+
+
 @contextmanager
-def _exclusive(store: ResultStore):
+def run_lock(out_dir: str | os.PathLike, setup: str, agent_spec: str, params: Mapping[str, object]) -> Iterator[frozenset[Path]]:
+    """Holds the lock of a run of ``agent_spec`` (`lock_name`) in ``out_dir/setup`` for as long as
+    the block lasts, and yields it (for `run`'s ``held``): taken before the agent is prepared.
+    RunLockedError if another process holds it."""
+    folder = Path(out_dir) / setup
+    name = lock_name(agent_spec, params)
+    what = folder / f"{name}.parquet" if ":" not in agent_spec else f"{folder} (a run of {agent_spec})"
+    path = folder / f".{name}.lock"
+    with _flock(path, what):
+        yield frozenset({path})
+
+
+@contextmanager
+def _exclusive(store: ResultStore, held: frozenset[Path] = frozenset()):
     """Hold ``.<agent>.lock`` in the run's folder while writing it: two runs of one (setup, agent)
     into one folder would both compute every trial. An flock dies with its process, so a killed
     run leaves no stale lock."""
+    path = store.folder / f".{store.agent}.lock"
+    if path in held:
+        yield
+        return
+    with _flock(path, store.trials_path):
+        yield
+
+
+@contextmanager
+def _flock(path: Path, what: object):
     import fcntl
 
-    store.folder.mkdir(parents=True, exist_ok=True)
-    path = store.folder / f".{store.agent}.lock"
+    path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "a+") as f:
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             f.seek(0)
             holder = f.read().strip() or "another process"
-            raise RunLockedError(f"{store.trials_path}: being written by {holder}; wait for it to finish, or pass "
+            raise RunLockedError(f"{what}: being written by {holder}; wait for it to finish, or pass "
                                  "another --out") from None
         f.seek(0)
         f.truncate()
@@ -482,8 +535,28 @@ def _exclusive(store: ResultStore):
         yield
 
 
+def probe_sandbox(spec: RunSpec) -> Sandbox:
+    """What a worker's agent process will have: one started (the agent built in it) and closed."""
+    if spec.agent_process == "none":
+        return Sandbox.in_process()
+    process = AgentProcess(spec.agent, spec.limits)
+    try:
+        return Sandbox.of(process.enforced, process.skipped)
+    finally:
+        process.close()
+
+
+def _with_sandbox(meta: RunMeta, sandbox: Sandbox | None) -> RunMeta:
+    if sandbox is None:
+        return meta
+    return replace(meta, confinement_enforced=list(sandbox.enforced), confinement_skipped=list(sandbox.skipped),
+                   confined=sandbox.confined)
+
+
 def _run_locked(spec: RunSpec, n_trials: int, store: ResultStore, meta: RunMeta, executor: Executor,
-                on_result: Callable[[TrialOutput, RunProgress], None] | None) -> ResultStore:
+                on_result: Callable[[TrialOutput, RunProgress], None] | None,
+                allow_unconfined: Iterable[str] | None = None,
+                on_sandbox: Callable[[Sandbox], None] | None = None) -> ResultStore:
     old = store.read_meta()
     if old is not None and old.benchmark_version != spec.benchmark_version:
         raise RuntimeError(
@@ -501,10 +574,20 @@ def _run_locked(spec: RunSpec, n_trials: int, store: ResultStore, meta: RunMeta,
         raise RuntimeError(
             f"{store.run_path} holds trials of another agent named {spec.agent_label} ({old.agent_identity}); this one is "
             f"{spec.agent.identity}: move them away or pass another --out (a run resumes only the same agent's code)")
+    # The stored trials' sandbox: what their run.json says, unknown (not confined) if it says nothing.
+    sandbox = (Sandbox.of_meta(old) or Sandbox.unknown()) if old is not None and done else None
     if old is not None and done:
         policy = old.iterations if old.iterations == spec.iterations else "mixed"
         meta = replace(old if old.n_trials >= n_trials else meta, iterations=policy,
                        agent_identity=old.agent_identity or spec.agent.identity)
+    allowed = None if allow_unconfined is None else frozenset(allow_unconfined)
+    if allowed is not None and any(k not in done for k in range(n_trials)):  # before a trial of this run starts
+        probed = probe_sandbox(spec)
+        if on_sandbox:
+            on_sandbox(probed)
+        check(probed, allowed)
+        sandbox = probed.merged(sandbox) if sandbox is not None else probed
+    meta = _with_sandbox(meta, sandbox)
     store.write_meta(meta)
     store.meta = meta  # what the consolidated files carry too (a shorter rerun does not shrink n_trials)
     todo = [k for k in range(n_trials) if k not in done]
@@ -524,6 +607,17 @@ def _run_locked(spec: RunSpec, n_trials: int, store: ResultStore, meta: RunMeta,
 
     try:
         for out in executor.run(spec, todo):
+            if out.sandbox is not None and (sandbox is None or sandbox.merged(out.sandbox) != sandbox):
+                sandbox = out.sandbox if sandbox is None else sandbox.merged(out.sandbox)
+                meta = _with_sandbox(meta, sandbox)
+                store.meta = meta  # before its trial is stored: the parts carry it too
+                store.write_meta(meta)
+                if allowed is not None:
+                    try:
+                        check(out.sandbox, allowed)
+                    except UnconfinedError as e:
+                        batch.append(out)  # it ran: stored, and its run recorded as not confined
+                        raise UnconfinedError(f"a worker's agent process: {e}") from None
             batch.append(out)
             progress.done += 1
             progress.successes += out.row.success

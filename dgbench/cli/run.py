@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import time
 from collections import Counter
+from contextlib import ExitStack
 from pathlib import Path
 
 import click
@@ -133,6 +134,10 @@ def _warn_numerics() -> None:
 @click.option("--agent-process", type=click.Choice(["sandbox", "none"]), default="sandbox", show_default=True,
               help="sandbox: the agent runs in a confined process of its own (memory, CPU, writes and signals limited; "
                    "see docs/sandbox.md); none: in the episode's process (debugging; no limits). Rows are the same.")
+@click.option("--allow-unconfined", "allow_unconfined", default=None, metavar="MECHANISMS",
+              help="Run sandboxed even where these of the sandbox's mechanisms cannot be applied (comma-separated names, "
+                   "as the refusal lists them, or 'all'); without it such a run is refused. The run is recorded as not "
+                   "fully confined (run.json, scores, LEADERBOARD.md).")
 @click.option("--decision-timeout", type=click.FloatRange(min=0.1), default=Limits.decision_timeout, show_default=True,
               help="Wall-clock seconds a sandboxed agent may take to answer reset() or act() before its trial ends in an error.")
 @click.option("--agent-memory", type=click.FloatRange(min=0.25), default=Limits.memory_gib, show_default=True,
@@ -147,13 +152,40 @@ def _warn_numerics() -> None:
 @click.option("--address", default=None, help="The Ray cluster to join (ray start --head prints it; default: a new "
               "local Ray instance). Only with --executor ray.")
 def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenarios, iterations, trial_timeout,
-        agent_process, decision_timeout, agent_memory, agent_allowance, executor, address) -> None:
+        agent_process, allow_unconfined, decision_timeout, agent_memory, agent_allowance, executor, address) -> None:
     """Runs an agent on a setup's frozen trials; resumes where a previous run stopped."""
+    from ..confinement import parse_allowed
+    from ..plugins import parse_param_args
+    from ..runner import RunLockedError, run_lock
+
+    try:
+        allowed = parse_allowed(allow_unconfined)
+        raw = parse_param_args(params)
+    except ValueError as e:
+        _fail(str(e))
+    if address and executor != "ray":
+        _fail("--address names a Ray cluster: add --executor ray")
+    problem = _unwritable(out_dir)
+    if problem:
+        _fail(problem)
+    with ExitStack() as stack:
+        try:  # before any of the agent's code runs, its preparation included
+            held = stack.enter_context(run_lock(out_dir, setup, agent_spec, raw))
+        except RunLockedError as e:
+            _fail(str(e))
+        _run_held(held, allowed, raw, agent_spec, setup, trials, workers, clock, cost, out_dir, scenarios, iterations,
+                  trial_timeout, agent_process, decision_timeout, agent_memory, agent_allowance, executor, address)
+
+
+def _run_held(held, allowed, raw, agent_spec, setup, trials, workers, clock, cost, out_dir, scenarios, iterations,
+              trial_timeout, agent_process, decision_timeout, agent_memory, agent_allowance, executor, address) -> None:
+    """`run`, its lock held."""
+    from rich.markup import escape
 
     from ..api import AgentError
     from ..isolation.host import prepare
     from ..isolation.wire import WireError
-    from ..plugins import parse_param_args, prepare_agent
+    from ..plugins import prepare_agent
     from ..results.store import ResultsError
     from ..runner import LocalPool, RunSpec
     from ..runner import run as run_trials
@@ -162,9 +194,9 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
     limits = Limits(decision_timeout=decision_timeout, memory_gib=agent_memory, allowance_per_decision=agent_allowance)
     try:
         if agent_process == "sandbox":  # not even this process runs the agent's code
-            spec = prepare(agent_spec, parse_param_args(params), limits)
+            spec = prepare(agent_spec, raw, limits)
         else:
-            spec = prepare_agent(agent_spec, parse_param_args(params))
+            spec = prepare_agent(agent_spec, raw)
     except (AgentError, ValueError, WireError) as e:
         _fail(str(e))
     try:
@@ -174,8 +206,6 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
     n = min(trials or len(suite.trials), len(suite.trials))
     if trials and trials > n:
         err_console.print(f"[yellow]note:[/] {setup} has {n:,} trials: running all {n:,}, not {trials:,}")
-    if address and executor != "ray":
-        _fail("--address names a Ray cluster: add --executor ray")
     if executor == "ray":
         from ..ray_executor import RayPool, RayUnavailable
 
@@ -195,9 +225,6 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
                  trial_timeout=trial_timeout, agent_process=agent_process, limits=limits)
     console.print(f"[bold]{spec.label}[/] on [bold]{setup}[/]: {n} trials, {workers} workers, {clock} clock, "
                   f"{cost} cost profile, iterations {iterations}, agent process {agent_process} ({spec.origin})")
-    problem = _unwritable(out_dir)
-    if problem:
-        _fail(problem)
     _warn_numerics()
     t0 = time.perf_counter()
     with progress_bar() as bar:
@@ -210,13 +237,14 @@ def run(agent_spec, setup, trials, workers, clock, cost, params, out_dir, scenar
                                                         f"errors {prog.errors}, {per_s:.2f} episodes/s")
 
         try:
-            store = run_trials(rs, n, str(out_dir), pool, on_result)
+            store = run_trials(rs, n, str(out_dir), pool, on_result, allow_unconfined=allowed, held=held,
+                               on_sandbox=lambda sandbox: console.print(escape(sandbox.line())))
         except KeyboardInterrupt:
             _fail("interrupted: finished trials are saved; run the same command to carry on", 130)
         except OSError as e:  # a full disk, a folder gone or made read-only mid-run
             _fail(f"writing results under {out_dir} failed ({e.strerror or e}); the trials stored before it are kept: "
                   "free the space or fix the folder and run the same command to carry on")
-        except RuntimeError as e:  # WorkerStartError, or results of another benchmark version
+        except RuntimeError as e:  # WorkerStartError, UnconfinedError, or results of another benchmark version
             _fail(str(e))
         except ResultsError as e:  # a stored file that cannot be read (a corrupted part, a damaged table)
             _fail(f"{str(e).rstrip('.')}. Move that file away and run the same command: the trials it held run again, nothing else is lost")

@@ -174,6 +174,12 @@ class RunMeta:
     agent_params: dict = _field(default_factory=dict)  # the agent's converted parameters, for a rerun
     iterations: str = "full"  # ITERATION_POLICIES, or "mixed" when resumed under another policy
     agent_identity: str = ""  # plugins.identity of the agent's class ("" in runs made before it was recorded)
+    # The sandbox's mechanisms the run's agent had (dgbench.confinement): names enforced and skipped, and
+    # whether every required one was enforced. None: not recorded (runs made before it was), which is unknown,
+    # not confined; an in-process run (--agent-process none) records confined false, skipped ["sandbox"].
+    confinement_enforced: list | None = None
+    confinement_skipped: list | None = None
+    confined: bool | None = None
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=1, sort_keys=True) + "\n"
