@@ -63,7 +63,7 @@ def _ours(scores: pa.Table) -> list[str]:
             if r is None:
                 line += ["—", "—"]
                 continue
-            mark = "" if r["complete"] else " †"
+            mark = ("" if r["complete"] else " †") + (" ‡" if r.get("confined") is False else "")
             line += [_rate(r["success_rate"], r["ci_low"], r["ci_high"]) + mark + f"<br>n = {r['n_trials']}",
                      _time(r["grasp_time_mean"], r["grasp_time_std"])]
         body.append(line)
@@ -157,6 +157,7 @@ def leaderboard_markdown(scores: pa.Table, paper_table: dict | None = None, tune
             for r in incomplete:
                 expected = r["n_expected"] if r["n_expected"] is not None else "unknown (no run.json)"
                 out.append(f"- `{r['setup']}/{r['agent']}`: {r['n_trials']} of {expected} trials")
+        out += _confinement_lines(scores)
     if paired_table is not None and paired_table.num_rows:
         out += [""] + _paired_markdown(paired_table)
     excluded = excluded_files(scores)
@@ -170,6 +171,29 @@ def leaderboard_markdown(scores: pa.Table, paper_table: dict | None = None, tune
     if paper_table is not None:
         out += ["", ""] + _paper(paper_table)
     return "\n".join(out) + "\n"
+
+
+def _confinement_lines(scores: pa.Table) -> list[str]:
+    """‡ and the runs it marks: not fully confined (run.json's ``confined`` false); then one note
+    for the runs that recorded nothing of their sandbox (unknown, so neither marked nor vouched for)."""
+    rows = scores.to_pylist()
+    out = []
+    loose = [r for r in rows if r.get("confined") is False]
+    if loose:
+        out += ["", "‡ Not fully confined: the agent ran without some of the sandbox's mechanisms (`dgbench run "
+                "--allow-unconfined`, or in-process with `--agent-process none`; docs/sandbox.md), so its process could "
+                "reach what a confined agent cannot:", ""]
+        for r in loose:
+            skipped = [m.strip() for m in (r.get("confinement_skipped") or "").split(",") if m.strip()]
+            what = "in-process, no sandbox" if skipped == ["sandbox"] else "without " + ", ".join(f"`{m}`" for m in skipped)
+            out.append(f"- `{r['setup']}/{r['agent']}`: {what}")
+    unknown = [r for r in rows if r.get("confined") is None]
+    if unknown:
+        who = ("none of these runs recorded" if len(unknown) == len(rows) else
+               ", ".join(f"`{r['setup']}/{r['agent']}`" for r in unknown) + " did not record")
+        out += ["", f"Confinement: {who} which sandbox mechanisms its agent ran with (made before dgbench stored them "
+                "in run.json), so whether it ran fully confined is unknown; such a score carries no mark."]
+    return out
 
 
 def _paired_markdown(paired_table: pa.Table) -> list[str]:

@@ -289,6 +289,10 @@ SCORE_SCHEMA = pa.schema(
         _doc("benchmark_version", pa.string(), "benchmark version of every trial in the run"),
         _doc("clock", pa.string(), "virtual | wall"),
         _doc("trials_file", pa.string(), "the result file scored", False),
+        _doc("confined", pa.bool_(), "whether every trial's agent ran with every required sandbox mechanism "
+             "(dgbench.confinement.REQUIRED; run.json); null: not recorded (runs made before dgbench recorded it)"),
+        _doc("confinement_skipped", pa.string(), "the sandbox mechanisms the run went without, comma-separated "
+             "('sandbox': the agent ran in-process); null: not recorded"),
     ]
 )
 
@@ -324,6 +328,9 @@ def score_run(run: Run) -> dict:
         "benchmark_version": run.benchmark_version,
         "clock": run.clock,
         "trials_file": str(run.path),
+        "confined": run.meta.confined if run.meta else None,
+        "confinement_skipped": ", ".join(run.meta.confinement_skipped)
+        if run.meta and run.meta.confinement_skipped is not None else None,
     }
 
 
@@ -431,7 +438,7 @@ def render_scores(console, scores: pa.Table) -> None:
     table = Table(title="dgbench scores")
     for col, justify in (("setup", "left"), ("agent", "left"), ("trials", "right"), ("success [95% CI]", "right"),
                          ("grasp time (s)", "right"), ("coll", "right"), ("knock", "right"), ("eot", "right"),
-                         ("tmo", "right"), ("err", "right"), ("clock", "left"), ("version", "left")):
+                         ("tmo", "right"), ("err", "right"), ("confined", "left"), ("clock", "left"), ("version", "left")):
         table.add_column(col, justify=justify)
     for r in scores.to_pylist():
         expected = r["n_expected"] if r["n_expected"] is not None else "?"
@@ -443,9 +450,12 @@ def render_scores(console, scores: pa.Table) -> None:
             _time(r["grasp_time_mean"], r["grasp_time_std"]),
             str(r["n_collision"]), str(r["n_knocked_over"]), str(r["n_end_of_trajectory"]),
             str(r["n_timeout"]), f"[red]{r['n_error']}[/]" if r["n_error"] else "0",
+            "?" if r["confined"] is None else "yes" if r["confined"] else "[yellow]no[/]",
             r["clock"] or "?", r["benchmark_version"] or "?",
         )
     console.print(table)
+    if any(r["confined"] is None for r in scores.to_pylist()):
+        console.print("[dim]confined ?: the run did not record its sandbox (made before dgbench recorded it)[/]")
     for p in excluded_files(scores):
         console.print(f"[yellow]excluded (benchmark version differs):[/] {p}")
 
