@@ -72,11 +72,11 @@ class Sandbox:
     def of(cls, enforced: Iterable[str], skipped: Iterable[str]) -> Sandbox:
         """From an agent process's report (`AgentProcess.enforced`, ``.skipped``)."""
         skipped, enforced = list(skipped), list(enforced)
-        on = names(enforced)
-        if any(str(e).startswith("own session") for e in enforced) and "no_new_privs" not in names(skipped):
+        off = names(skipped)
+        on = [n for n in names(enforced) if n not in off]  # reported both ways (e.g. in part): skipped
+        if any(str(e).startswith("own session") for e in enforced) and "no_new_privs" not in off:
             on.insert(2, "no_new_privs")  # 0.3's confine.py said only when it failed, and did before Landlock
-        off = [n for n in names(skipped) + list(REQUIRED) if n not in on]
-        off = list(dict.fromkeys(off))
+        off = list(dict.fromkeys(n for n in off + list(REQUIRED) if n not in on))
         missing = [n for n in REQUIRED if n not in on]
         return cls(tuple(on), tuple(off), not missing, tuple(str(s) for s in skipped))
 
