@@ -2,7 +2,7 @@
 
 The agent's process reports what took effect (`isolation.host.AgentProcess.enforced` and
 ``.skipped``). Each entry begins with its mechanism's short name (``namespace:pid``,
-``cgroup:memory``, ``landlock:net``...), optionally followed by ``:`` or a space and detail;
+``cgroup:memory``, ``landlock:tcp``...), optionally followed by ``:`` or a space and detail;
 `mechanisms` reads the names (and knows the descriptive texts of dgbench 0.3's confine.py).
 A run is *fully confined* when every mechanism of `REQUIRED` was enforced: one skipped, or
 never reported, is missing. ``dgbench run`` refuses a sandboxed run with a mechanism missing
@@ -13,20 +13,22 @@ unless ``--allow-unconfined`` names it (`check`); what a run had is stored in it
 from __future__ import annotations
 
 import re
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
 
-# What a fully confined run needs (docs/sandbox.md): the container's namespaces and scratch, the
-# tree's cgroup limits, then the in-process layer (confine.py). Names the agent's process reports.
+# What a fully confined run needs (issue 32, docs/sandbox.md): the container's namespaces and its capped
+# scratch, the cgroup limits of the agent's whole tree, then the in-process layer (no_new_privs, no
+# capabilities, Landlock). Names as the agent's process reports them. Others it reports (die_with_parent,
+# rlimits, rlimit:nproc, which root ignores, namespace:uts, output-cap...) are recorded, not required.
 REQUIRED = (
     "namespace:user", "namespace:pid", "namespace:net", "namespace:ipc", "namespace:mount", "tmpfs-scratch",
     "cgroup:memory", "cgroup:pids", "cgroup:cpuacct",
-    "session", "rlimits", "no_new_privs", "capabilities", "landlock:fs", "landlock:net", "landlock:scope",
+    "no_new_privs", "capabilities", "landlock:fs", "landlock:tcp", "landlock:scope",
 )
 ALL = "all"  # --allow-unconfined all: every mechanism may be missing
 IN_PROCESS = "sandbox"  # the one name skipped by a run whose agent runs in the episode's process (--agent-process none)
 _NAME = re.compile(r"[a-z][a-z0-9_-]*(?::[a-z0-9_-]+)*")
-_LANDLOCK = ("landlock:fs", "landlock:net", "landlock:scope")
+_LANDLOCK = ("landlock:fs", "landlock:tcp", "landlock:scope")
 
 
 def mechanisms(entry: str) -> list[str]:
@@ -40,7 +42,7 @@ def mechanisms(entry: str) -> list[str]:
     if text == "no capabilities":
         return ["capabilities"]
     if text.startswith("writes only beneath"):
-        return ["landlock:fs"] + ["landlock:net"] * ("no TCP" in text) + ["landlock:scope"] * ("no signals" in text)
+        return ["landlock:fs"] + ["landlock:tcp"] * ("no TCP" in text) + ["landlock:scope"] * ("no signals" in text)
     if text.startswith("Landlock"):  # "Landlock unavailable (...)", "Landlock ruleset: ...", "Landlock: ..."
         return list(_LANDLOCK)
     head = text.split(None, 1)[0].rstrip(":;,") if text else ""
@@ -69,16 +71,18 @@ class Sandbox:
     details: tuple[str, ...] = field(default=(), compare=False)  # the skipped entries' own text (why): said, not stored
 
     @classmethod
-    def of(cls, enforced: Iterable[str], skipped: Iterable[str]) -> Sandbox:
-        """From an agent process's report (`AgentProcess.enforced`, ``.skipped``)."""
+    def of(cls, enforced: Iterable[str], skipped: Iterable[str], reasons: Mapping[str, str] | None = None) -> Sandbox:
+        """From an agent process's report (`AgentProcess.enforced`, ``.skipped`` and, if it has them,
+        ``.reasons``: skipped name -> why)."""
         skipped, enforced = list(skipped), list(enforced)
+        why = [f"{n}: {reasons[n]}" for n in skipped if reasons and reasons.get(n)]
         off = names(skipped)
         on = [n for n in names(enforced) if n not in off]  # reported both ways (e.g. in part): skipped
         if any(str(e).startswith("own session") for e in enforced) and "no_new_privs" not in off:
             on.insert(2, "no_new_privs")  # 0.3's confine.py said only when it failed, and did before Landlock
         off = list(dict.fromkeys(n for n in off + list(REQUIRED) if n not in on))
         missing = [n for n in REQUIRED if n not in on]
-        return cls(tuple(on), tuple(off), not missing, tuple(str(s) for s in skipped))
+        return cls(tuple(on), tuple(off), not missing, tuple(why) if why else tuple(str(s) for s in skipped))
 
     @classmethod
     def in_process(cls) -> Sandbox:

@@ -218,7 +218,8 @@ def _forked(episode: Callable[..., TrialOutput], trial_id: int, *args) -> TrialO
         if w.host is not None:
             agent.finish()  # the episode's agent child, and anything it started in its group
     # As the agent's process reports it now (`episode` restarts a process that died).
-    return replace(out, sandbox=Sandbox.in_process() if w.host is None else Sandbox.of(w.host.enforced, w.host.skipped))
+    return replace(out, sandbox=Sandbox.in_process() if w.host is None else
+                   Sandbox.of(w.host.enforced, w.host.skipped, getattr(w.host, "reasons", None)))
 
 
 def _fork_episode(w: _Worker, episode: Callable[..., TrialOutput], trial_id: int, agent, *args) -> TrialOutput:
@@ -541,7 +542,7 @@ def probe_sandbox(spec: RunSpec) -> Sandbox:
         return Sandbox.in_process()
     process = AgentProcess(spec.agent, spec.limits)
     try:
-        return Sandbox.of(process.enforced, process.skipped)
+        return Sandbox.of(process.enforced, process.skipped, getattr(process, "reasons", None))
     finally:
         process.close()
 

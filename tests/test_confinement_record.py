@@ -45,8 +45,8 @@ def fake_process(enforced, skipped):
     return Fake
 
 
-ALL_BUT_NET = [m for m in REQUIRED if m != "landlock:net"]
-NO_NET = fake_process(ALL_BUT_NET, ["landlock:net: Landlock ABI 3 has no network rules"])
+ALL_BUT_NET = [m for m in REQUIRED if m != "landlock:tcp"]
+NO_NET = fake_process(ALL_BUT_NET, ["landlock:tcp: Landlock ABI 3 has no network rules"])
 
 
 class Fabricated:
@@ -72,13 +72,15 @@ def spec(process="sandbox"):
 
 
 def test_todays_confine_texts_read_as_mechanism_names_and_a_missing_one_is_not_confined():
-    assert names(TODAY) == ["session", "rlimits", "capabilities", "landlock:fs", "landlock:net", "landlock:scope"]
+    assert names(TODAY) == ["session", "rlimits", "capabilities", "landlock:fs", "landlock:tcp", "landlock:scope"]
     today = Sandbox.of(TODAY, [])
     assert "no_new_privs" in today.enforced  # 0.3 said only when it failed
     assert today.confined is False and "namespace:pid" in today.skipped and "cgroup:memory" in today.missing
-    assert "landlock:net" not in Sandbox.of(TODAY[:3] + ["writes only beneath /tmp/x (Landlock ABI 3)"], []).enforced
+    assert "landlock:tcp" not in Sandbox.of(TODAY[:3] + ["writes only beneath /tmp/x (Landlock ABI 3)"], []).enforced
     assert set(Sandbox.of(TODAY[:3], ["Landlock unavailable (ENOSYS): writes are not restricted"]).skipped) >= {
-        "landlock:fs", "landlock:net", "landlock:scope"}
+        "landlock:fs", "landlock:tcp", "landlock:scope"}
+    reported = Sandbox.of(["landlock:fs"], ["cgroup:memory"], {"cgroup:memory": "no memory controller"})
+    assert "cgroup:memory: no memory controller" in reported.line()  # box's reasons, where the process has them
     assert Sandbox.of(REQUIRED, []).confined is True
     assert Sandbox.of(REQUIRED, ["cgroup:memory: no memory controller"]).confined is False  # skipped beats enforced
     detailed = [m if m != "cgroup:memory" else "cgroup:memory 4 GiB for the whole tree" for m in REQUIRED]
@@ -86,22 +88,22 @@ def test_todays_confine_texts_read_as_mechanism_names_and_a_missing_one_is_not_c
 
 
 def test_the_refusal_names_what_is_missing_and_the_flag_and_the_flag_must_name_known_mechanisms():
-    sandbox = Sandbox.of(ALL_BUT_NET, ["landlock:net: Landlock ABI 3 has no network rules"])
+    sandbox = Sandbox.of(ALL_BUT_NET, ["landlock:tcp: Landlock ABI 3 has no network rules"])
     with pytest.raises(UnconfinedError) as e:
         check(sandbox, parse_allowed("cgroup:memory"))
-    assert "landlock:net" in str(e.value) and "--allow-unconfined landlock:net" in str(e.value)
+    assert "landlock:tcp" in str(e.value) and "--allow-unconfined landlock:tcp" in str(e.value)
     assert "ABI 3 has no network rules" in str(e.value)  # why, as reported
-    check(sandbox, parse_allowed("landlock:net,cgroup:memory"))
+    check(sandbox, parse_allowed("landlock:tcp,cgroup:memory"))
     check(sandbox, parse_allowed("all"))
     check(Sandbox.in_process(), frozenset())  # --agent-process none is its own explicit choice
-    with pytest.raises(ValueError, match="unknown mechanism.*landlock:tcp"):
-        parse_allowed("landlock:tcp")
+    with pytest.raises(ValueError, match="unknown mechanism.*landlock:udp"):
+        parse_allowed("landlock:udp")
 
 
 def test_a_resumed_run_is_confined_only_if_every_stretch_was():
     full, loose = Sandbox.of(REQUIRED, []), Sandbox.of(ALL_BUT_NET, [])
     assert full.merged(full) == full
-    assert full.merged(loose).confined is False and "landlock:net" in full.merged(loose).skipped
+    assert full.merged(loose).confined is False and "landlock:tcp" in full.merged(loose).skipped
     assert Sandbox.unknown().merged(full).confined is None  # part of it recorded nothing
     assert Sandbox.unknown().merged(full).enforced == full.enforced
     assert Sandbox.unknown().merged(Sandbox.in_process()).confined is False
@@ -116,8 +118,8 @@ def test_dgbench_run_refuses_a_sandbox_missing_a_mechanism_and_says_what_and_how
                                     "--out", str(tmp_path)])
     assert out.exit_code == 2, out.output
     text = " ".join(out.output.split())
-    assert "sandbox: enforced" in text and "skipped landlock:net" in text  # the start-up line
-    assert "could not apply landlock:net" in text and "--allow-unconfined landlock:net" in text
+    assert "sandbox: enforced" in text and "skipped landlock:tcp" in text  # the start-up line
+    assert "could not apply landlock:tcp" in text and "--allow-unconfined landlock:tcp" in text
     assert not (tmp_path / SETUP / f"{LABEL}.parquet").exists() and not (tmp_path / SETUP / f"{LABEL}.run.json").exists()
     out = CliRunner().invoke(main, ["run", *FIXED, "--setup", SETUP, "--trials", "1", "--allow-unconfined", "landlock:udp",
                                     "--out", str(tmp_path)])
@@ -127,17 +129,17 @@ def test_dgbench_run_refuses_a_sandbox_missing_a_mechanism_and_says_what_and_how
 def test_a_run_given_the_flag_is_recorded_not_confined_in_run_json_scores_and_leaderboard(tmp_path, monkeypatch):
     monkeypatch.setattr(runner, "AgentProcess", NO_NET)
     seen = []
-    run(spec(), 2, str(tmp_path), Fabricated(Sandbox.of(ALL_BUT_NET, [])), allow_unconfined={"landlock:net"},
+    run(spec(), 2, str(tmp_path), Fabricated(Sandbox.of(ALL_BUT_NET, [])), allow_unconfined={"landlock:tcp"},
         on_sandbox=seen.append)
-    assert [s.skipped for s in seen] == [("landlock:net",)]
+    assert [s.skipped for s in seen] == [("landlock:tcp",)]
     meta = read_run_meta(tmp_path / SETUP / f"{LABEL}.parquet")
-    assert meta.confined is False and meta.confinement_skipped == ["landlock:net"]
+    assert meta.confined is False and meta.confinement_skipped == ["landlock:tcp"]
     assert "namespace:pid" in meta.confinement_enforced
     row = score(tmp_path, write=False).to_pylist()[0]
-    assert row["confined"] is False and row["confinement_skipped"] == "landlock:net"
+    assert row["confined"] is False and row["confinement_skipped"] == "landlock:tcp"
     board = leaderboard_markdown(score(tmp_path, write=False))
     assert "‡<br>n = 2" in board and "‡ Not fully confined" in board
-    assert f"- `{SETUP}/{LABEL}`: without `landlock:net`" in board and "Confinement:" not in board
+    assert f"- `{SETUP}/{LABEL}`: without `landlock:tcp`" in board and "Confinement:" not in board
 
 
 def test_a_fully_confined_run_is_recorded_so_and_carries_no_mark(tmp_path, monkeypatch):
@@ -152,7 +154,7 @@ def test_a_fully_confined_run_is_recorded_so_and_carries_no_mark(tmp_path, monke
 def test_a_worker_less_confined_than_the_probe_stops_the_run_and_is_recorded(tmp_path, monkeypatch):
     monkeypatch.setattr(runner, "AgentProcess", fake_process(REQUIRED, []))
     worse = Sandbox.of(ALL_BUT_NET, [])
-    with pytest.raises(UnconfinedError, match="a worker's agent process.*landlock:net"):
+    with pytest.raises(UnconfinedError, match="a worker's agent process.*landlock:tcp"):
         run(spec(), 3, str(tmp_path), Fabricated(lambda k: worse if k == 1 else Sandbox.of(REQUIRED, [])),
             allow_unconfined=frozenset())
     store = ResultStore(tmp_path, SETUP, LABEL)
@@ -163,7 +165,7 @@ def test_a_worker_less_confined_than_the_probe_stops_the_run_and_is_recorded(tmp
 def test_a_library_run_records_what_its_workers_report_without_a_probe(tmp_path, monkeypatch):
     monkeypatch.setattr(runner, "AgentProcess", None)  # no probe: run() was not asked to refuse
     run(spec(), 1, str(tmp_path), Fabricated(Sandbox.of(ALL_BUT_NET, [])))
-    assert read_run_meta(tmp_path / SETUP / f"{LABEL}.parquet").confinement_skipped == ["landlock:net"]
+    assert read_run_meta(tmp_path / SETUP / f"{LABEL}.parquet").confinement_skipped == ["landlock:tcp"]
 
 
 def test_an_in_process_run_is_recorded_not_confined(tmp_path):
