@@ -7,7 +7,8 @@ worker itself. Every trial then runs in a child forked from the worker, whose fi
 seed OMPL's process-global generator from the trial's seed. That makes a trial's rows depend on
 the trial alone, whatever the worker count or order, and a crash inside PyBullet or the agent
 kills one child, not the run. Finished trials are appended to a crash-safe `ResultStore` in
-small batches; after kill -9 the same command skips what is stored and carries on.
+small batches; after kill -9 the same command skips what is stored and carries on. What confined
+the agent (`confinement.Sandbox`, reported by the workers' agent processes) goes into run.json.
 
 The pool is behind the `Executor` interface (`submit` trials, iterate results as they come)
 so that a distributed engine can take its place.
