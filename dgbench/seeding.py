@@ -4,11 +4,16 @@ A seed is the first 63 bits of SHA-256 over the keys' text: stable across platfo
 versions and processes, and two different key tuples collide with negligible probability.
 Frozen evaluation trials use keys starting with "eval", training scenes keys starting with
 "train", so training can never redraw an evaluation trial.
+
+A suite seed may be any integer: the frozen suites use a small public one, a hidden suite a
+128-bit one from the OS's random source (`random_suite_seed`), too many to search against what
+an agent observes.
 """
 
 from __future__ import annotations
 
 import hashlib
+import secrets
 
 import numpy as np
 
@@ -26,6 +31,11 @@ def rng_for(seed: int, purpose: str) -> np.random.Generator:
 
 def eval_seed(setup: str, suite_seed: int, trial_id: int) -> int:
     return derive_seed("eval", setup, suite_seed, trial_id)
+
+
+def random_suite_seed() -> int:
+    """A hidden suite's seed: 128 bits from the OS's random source (`secrets`), never derived."""
+    return secrets.randbits(128)
 
 
 def train_seed(setup: str, index: int) -> int:

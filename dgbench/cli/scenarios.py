@@ -11,7 +11,7 @@ import click
 from rich.table import Table
 
 from ..scenario.format import ScenarioError
-from ..scenario.setups import SETUPS, SUITE_SEED
+from ..scenario.setups import SEED_FILE, SETUPS, SUITE_SEED
 from .app import _fail, console, main
 from .progress import progress_bar
 
@@ -52,29 +52,58 @@ def list_scenarios(directory: Path | None) -> None:
         sys.exit(1)
 
 
+class _Seed(click.ParamType):
+    """A suite seed: a non-negative integer, `random` (a new hidden suite) or `hidden` (its seed
+    read back from the folder's SEED file)."""
+
+    name = "INTEGER|random|hidden"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, int) or value in ("random", "hidden"):
+            return value
+        if not str(value).isdigit():
+            self.fail(f"{value!r} is not a non-negative integer, `random` or `hidden`", param, ctx)
+        return int(value)
+
+
 @main.command("make-scenarios")
 @click.option("--setup", "setups", multiple=True, type=click.Choice(list(SETUPS)), help="Setup(s) to build (default: all).")
-@click.option("--seed", type=int, default=SUITE_SEED, show_default=True, help="Suite seed; another seed makes a new suite.")
+@click.option(
+    "--seed",
+    type=_Seed(),
+    default=SUITE_SEED,
+    show_default=True,
+    help=f"Suite seed; another seed makes a new suite. `random`: a hidden suite from a 128-bit seed drawn from the OS, written to DIR/{SEED_FILE} (owner-only) and not in the files; `hidden`: that seed read back (to --check the suite or add setups).",
+)
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), default=None, help="Output folder (default: the frozen suites).")
 @click.option("--trials", type=click.IntRange(min=1), default=None, help="Trials per setup (default: each setup's 2,000).")
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Worker processes (default: all cores).")
 @click.option("--check", is_flag=True, help="Regenerate in memory and compare with the files (their decompressed text); write nothing.")
 def make_scenarios(setups, seed, out_dir, trials, workers, check) -> None:
     """Regenerates the frozen suites from their seeds, or writes a new suite elsewhere."""
-    from ..scenario.generate import build_suites
+    from ..scenario.generate import build_suites, new_hidden_seed, read_hidden_seed
     from ..scenario.suites import scenarios_dir
     from ..sim.clearance import RobotClearance
 
     frozen = scenarios_dir()
     out_dir = out_dir or frozen
+    hidden = seed in ("random", "hidden")
+    if hidden and out_dir.resolve() == frozen.resolve():
+        _fail(f"--seed {seed} makes a hidden suite, which must not replace the frozen public suites in {frozen}; pass --out DIR, a folder the agent cannot reach")
     if not check and (seed != SUITE_SEED or trials is not None) and out_dir.resolve() == frozen.resolve():
         _fail(f"a suite with another seed or trial count would overwrite the frozen suites in {frozen}; pass --out DIR")
+    if seed == "random" and check:
+        _fail("--seed random draws a new seed, so there is nothing to check; check a hidden suite with --seed hidden --check --out DIR")
+    try:
+        seed = new_hidden_seed(out_dir) if seed == "random" else read_hidden_seed(out_dir) if seed == "hidden" else seed
+    except ScenarioError as e:
+        _fail(str(e))
     setups = list(setups) or list(SETUPS)
     totals = {s: trials or SETUPS[s].n_trials for s in setups}
     t0 = time.perf_counter()
     with progress_bar(width=20, info=False) as bar:
         tasks = {s: bar.add_task(s, total=totals[s]) for s in setups}
-        outcomes = build_suites(setups, out_dir, RobotClearance, seed, trials, workers, check, lambda s, n: bar.advance(tasks[s], n))
+        outcomes = build_suites(setups, out_dir, RobotClearance, seed, trials, workers, check, lambda s, n: bar.advance(tasks[s], n), hidden)
     table = Table(title=f"{'checked' if check else 'built'} in {time.perf_counter() - t0:.0f} s")
     for col in ("setup", "trials", "checksum", "status", "file"):
         table.add_column(col)
@@ -82,6 +111,8 @@ def make_scenarios(setups, seed, out_dir, trials, workers, check) -> None:
     for o in sorted(outcomes, key=lambda o: setups.index(o.setup)):
         table.add_row(o.setup, str(o.trials), o.checksum[:12], f"[{colour[o.status]}]{o.status}[/]", str(o.path))
     console.print(table)
+    if hidden:
+        console.print(f"a hidden suite: its seed is in {out_dir / SEED_FILE} (readable by its owner only), not in its files; keep the folder where no agent can read it")
     if any(o.status in ("differs", "missing") for o in outcomes):
         sys.exit(1)
 

@@ -17,6 +17,7 @@ import gzip
 import hashlib
 import json
 import math
+import os
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -158,15 +159,18 @@ def read_text(path: Path) -> str:
     return path.read_text()
 
 
-def write_text(path: Path, text: str) -> Path:
-    """Writes a scenario file atomically, gzip-compressed when its name ends in ``.gz``.
+def write_text(path: Path, text: str, private: bool = False) -> Path:
+    """Writes a scenario file atomically, gzip-compressed when its name ends in ``.gz``;
+    `private` (a hidden suite): readable by its owner only, from its creation on.
 
     The gzip header carries no time or name (mtime 0), so equal text gives equal bytes."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     data = text.encode()
-    tmp.write_bytes(gzip.compress(data, compresslevel=9, mtime=0) if path.suffix == ".gz" else data)
+    tmp.unlink(missing_ok=True)  # a leftover keeps its mode: start afresh
+    with os.fdopen(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600 if private else 0o666), "wb") as f:
+        f.write(gzip.compress(data, compresslevel=9, mtime=0) if path.suffix == ".gz" else data)
     tmp.replace(path)
     return path
 

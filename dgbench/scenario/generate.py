@@ -14,10 +14,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from ..seeding import eval_seed
+from ..seeding import eval_seed, random_suite_seed
 from . import format as scenario_format
-from .format import Scenario
-from .setups import SETUPS, SUITE_SEED, RobotChecker, generate_trial
+from .format import Scenario, ScenarioError
+from .setups import SEED_FILE, SETUPS, SUITE_SEED, RobotChecker, generate_trial
 
 CHUNK = 50
 
@@ -53,10 +53,12 @@ def build_suites(
     workers: int | None = None,
     check_only: bool = False,
     on_progress: Callable[[str, int], None] | None = None,
+    hidden: bool = False,
 ) -> list[SuiteOutcome]:
     """Generates the setups' suites; writes them to `out_dir`, or with `check_only` compares them
     with the files already there, text for text. Each worker process calls `checker_factory`
-    (picklable: a class or a module-level function) once for its robot checker."""
+    (picklable: a class or a module-level function) once for its robot checker. `hidden`: the
+    files' headers say "hidden" instead of the seed (the caller keeps the seed elsewhere)."""
     workers = workers or os.cpu_count() or 1
     counts = {s: SETUPS[s].n_trials if n_trials is None else n_trials for s in setups}
     jobs = [(s, suite_seed, a, min(a + CHUNK, counts[s])) for s in setups for a in range(0, counts[s], CHUNK)]
@@ -70,18 +72,47 @@ def build_suites(
             if on_progress:
                 on_progress(setup, len(trials))
             if sum(len(v) for v in parts[setup].values()) == counts[setup]:
-                outcomes.append(_finish(setup, parts.pop(setup), suite_seed, out_dir, check_only))
+                outcomes.append(_finish(setup, parts.pop(setup), suite_seed, out_dir, check_only, hidden))
     return outcomes
 
 
-def _finish(setup: str, chunks: dict[int, list], suite_seed: int, out_dir: Path, check_only: bool) -> SuiteOutcome:
+def _finish(setup: str, chunks: dict[int, list], suite_seed: int, out_dir: Path, check_only: bool, hidden: bool) -> SuiteOutcome:
     trials = tuple(t for start in sorted(chunks) for t in chunks[start])
-    s = Scenario(setup, SETUPS[setup].generator_record(suite_seed, len(trials)), trials).with_checksum()
+    s = Scenario(setup, SETUPS[setup].generator_record(suite_seed, len(trials), hidden), trials).with_checksum()
     path = Path(out_dir) / f"{setup}.json.gz"
     text = scenario_format.dumps(s)
     if check_only:  # the decompressed text is compared: gzip's bytes may differ between zlib builds
         status = "missing" if not path.exists() else ("identical" if scenario_format.read_text(path) == text else "differs")
     else:
-        scenario_format.write_text(path, text)
+        scenario_format.write_text(path, text, private=hidden)
         status = "written"
     return SuiteOutcome(setup, path, len(trials), s.checksum, status)
+
+
+def new_hidden_seed(out_dir: Path) -> int:
+    """Draws a hidden suite's 128-bit seed and writes it to `out_dir`/SEED, readable by its owner
+    only, before any trial is generated (an interrupted build resumes with ``--seed hidden``).
+    A folder that already holds a seed is refused: its files were made with that one."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
+    path = out_dir / SEED_FILE
+    seed = random_suite_seed()
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        raise ScenarioError(path, "this folder already holds a hidden suite's seed; add setups to it with `--seed hidden`, or pass another --out") from None
+    with os.fdopen(fd, "w") as f:
+        f.write(f"{seed}\n")
+    return seed
+
+
+def read_hidden_seed(out_dir: Path) -> int:
+    """The seed `new_hidden_seed` wrote to `out_dir`/SEED."""
+    path = Path(out_dir) / SEED_FILE
+    try:
+        text = path.read_text().strip()
+    except FileNotFoundError:
+        raise ScenarioError(path, "no such file: this folder holds no hidden suite (make one with `--seed random`)") from None
+    if not text.isdigit():
+        raise ScenarioError(path, f"not a seed (a non-negative integer): {text[:40]!r}")
+    return int(text)

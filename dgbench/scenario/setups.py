@@ -39,6 +39,8 @@ from .trajectory import SPACING, Trajectory, TrajectoryParams, sample_params
 RobotChecker = Callable[[Sequence[float], Sequence[Obstacle]], bool]
 
 SUITE_SEED = 2026
+HIDDEN_SEED = "hidden"  # a hidden suite's header in place of its seed
+SEED_FILE = "SEED"  # beside a hidden suite's files: its seed, readable by the owner only
 N_TRIALS = 2000
 CONVEYOR_TOP = 0.01  # m: top surface of the conveyor platform, where the target stands
 REGION_MARGIN = 0.10  # m around the trajectory and base
@@ -66,10 +68,11 @@ class SetupSpec:
     description: str = ""
     params: dict = field(default_factory=dict)
 
-    def generator_record(self, suite_seed: int, n_trials: int) -> dict:
-        """What a scenario file records about how it was made."""
+    def generator_record(self, suite_seed: int, n_trials: int, hidden: bool = False) -> dict:
+        """What a scenario file records about how it was made; a hidden suite's seed is not
+        written in its file (`HIDDEN_SEED` stands there) but in the folder's `SEED_FILE`."""
         return {
-            "seed": suite_seed,
+            "seed": HIDDEN_SEED if hidden else suite_seed,
             "layout": self.layout,
             "kinds": list(self.kinds),
             "obstacles": list(self.obstacles),
