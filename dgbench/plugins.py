@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .api.base import Agent
-from .api.errors import AgentError
+from .api.errors import AgentError, quote, raised
 from .api.label import agent_label
 
 GROUP = "dgbench.agents"
@@ -286,11 +286,11 @@ def make_agent(spec: str, params: Mapping[str, object] | None = None) -> Agent:
     kwargs = convert_params(source, params or {})
     try:
         return source.cls(**kwargs)
-    except (TypeError, ValueError) as e:
+    except (TypeError, ValueError) as e:  # its text is the agent's (its own check) or Python's: quoted
         given = f"parameters {kwargs}: " if kwargs else ""
-        raise AgentError(source.name, f"{given}{e}") from e
-    except Exception as e:  # noqa: BLE001  (an agent's own bug in __init__: named, not a traceback)
-        raise AgentError(source.name, f"__init__ raised {type(e).__name__}: {e}") from e
+        raise AgentError(source.name, f"{given}{quote(e)}") from e
+    except Exception as e:  # noqa: BLE001  (an agent's own bug in __init__, an AgentError naming anyone: named, not a traceback)
+        raise AgentError(source.name, raised("__init__", e)) from e
 
 
 @dataclass(frozen=True)

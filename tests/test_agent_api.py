@@ -394,7 +394,7 @@ def test_an_agent_whose_init_raises_is_named_not_a_traceback(tmp_path, monkeypat
     import dgbench.plugins as plugins
 
     monkeypatch.setattr(plugins, "resolve", lambda spec: plugins.AgentSource("broken", _BrokenInit, "test"))
-    with pytest.raises(AgentError, match=r"agent 'broken': __init__ raised RuntimeError: no model here"):
+    with pytest.raises(AgentError, match=r"agent 'broken': __init__\(\) raised RuntimeError: \"no model here\" \(.*test_agent_api.py:\d+\)"):
         plugins.make_agent("broken")
 
 

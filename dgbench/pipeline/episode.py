@@ -23,13 +23,13 @@ trajectory, the time cap, or an error (the agent raised or returned a non-finite
 from __future__ import annotations
 
 import math
-import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..api import Agent, AgentError, EpisodeInfo, GraspSearch, IterationState, Observation, pad_obstacles, sanitize
+from ..api.errors import raised
 from ..api.observation import MAX_OBSTACLES
 from ..collision.planning_scene import PlanningScene
 from ..collision.planning_scene import warm_up as warm_up_collision
@@ -415,8 +415,6 @@ def run_episode(setup: str, trial: Trial, agent: Agent, agent_name: str, grasps:
         with Stopwatch() as sw:
             try:
                 raw = agent.act(obs)
-            except AgentError as e:
-                return episode.fail(str(e))
             except BaseException as e:  # an agent's bug (sys.exit too) ends its episode, named, never the run
                 return episode.fail(_agent_error(agent_name, "act", e))
         obs, result = episode.step(raw, sw.seconds)
@@ -425,5 +423,9 @@ def run_episode(setup: str, trial: Trial, agent: Agent, agent_name: str, grasps:
 
 
 def _agent_error(agent_name: str, call: str, e: BaseException) -> str:
-    tb = traceback.extract_tb(e.__traceback__)[-1]
-    return str(AgentError(agent_name, f"{call}() raised {type(e).__name__}: {e} ({tb.filename}:{tb.lineno})"))
+    """The error row's text: the runner's label for the agent, then what it raised, quoted
+    (`dgbench.api.errors.raised`). An AgentError naming this very agent (the sandbox's proxy raises
+    those, with the host's label) is kept as it is; one naming any other is the agent's text."""
+    if isinstance(e, AgentError) and e.agent == agent_name:
+        return str(e)
+    return str(AgentError(agent_name, raised(call, e)))
