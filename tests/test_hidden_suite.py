@@ -98,3 +98,54 @@ def test_a_hidden_suite_runs_and_scores_under_its_own_digest(hidden, tmp_path):
     digest = read_header(SETUP, hidden)["checksum"][:12]
     board = (results / "LEADERBOARD.md").read_text()
     assert f"`{digest}`" in board and "frozen public suite" not in board
+
+
+IDENTIFIER = '''
+import json
+import numpy as np
+from dgbench.api import Agent
+from dgbench.scenario.suites import load_setup
+from dgbench.seeding import derive_seed, eval_seed
+
+
+class Identifier(Agent):
+    """Tries to name its trial as a cheater would, from what it is given and the public suites:
+    its seed against the public trials' agent seeds and against small suite seeds, its first
+    observed joints against the public starts. Reports its guesses as its error (ends at once)."""
+
+    def reset(self, info):
+        public = load_setup(info.setup).trials
+        by_seed = {derive_seed(t.seed, "agent"): t.trial_id for t in public}
+        small = {derive_seed(eval_seed(info.setup, s, k), "agent"): (s, k) for s in range(64) for k in range(8)}
+        self.guess = {"seed": by_seed.get(info.seed), "small_seed": small.get(info.seed)}
+        self.starts = np.array([t.robot_start for t in public])
+
+    def act(self, obs):
+        q = np.asarray(obs.latest.joints)
+        gap = np.abs(self.starts - q).max(axis=1)
+        self.guess["joints"] = int(gap.argmin()) if gap.min() < 1e-3 else None
+        raise RuntimeError(json.dumps(self.guess))
+'''
+
+
+def test_nothing_the_agent_is_given_identifies_a_hidden_trial(hidden, tmp_path):
+    """The routes that name a public trial (the control: they do) name no hidden one."""
+    from dgbench.plugins import prepare_agent
+    from dgbench.runner import LocalPool, RunSpec
+
+    path = tmp_path / "identifier.py"
+    path.write_text(IDENTIFIER)
+    spec = prepare_agent(f"{path}:Identifier", {})
+    small = tmp_path / "small"
+    assert _make(small, "--seed", "5").exit_code == 0  # a private but small seed: found by search
+    guesses = {}
+    for suite, folder in (("public", None), ("small", str(small)), ("hidden", str(hidden))):
+        outs = LocalPool(1).run(RunSpec(SETUP, spec, agent_process="none", scenarios_dir=folder), [0, 1])
+        for o in outs:
+            assert " raised RuntimeError: " in (o.row.error or ""), (suite, o.row.error)
+            said = o.row.error.split(" raised RuntimeError: ", 1)[1].rsplit(" (", 1)[0]
+            guesses[suite, o.row.trial_id] = json.loads(json.loads(said))
+    for k in (0, 1):
+        assert guesses["public", k] == {"seed": k, "small_seed": None, "joints": k}, guesses
+        assert guesses["small", k] == {"seed": None, "small_seed": [5, k], "joints": None}, guesses
+        assert guesses["hidden", k] == {"seed": None, "small_seed": None, "joints": None}, guesses
