@@ -22,7 +22,7 @@ import socket
 import struct
 
 MAX_REPLY = 1 << 16  # bytes of one message from the agent: an action, a tool call or an error
-MAX_DEPTH = 32  # arrays and objects nested in one message from the agent (the protocol's deepest: 4)
+MAX_DEPTH = 32  # arrays and objects nested in one message from the agent (the protocol's deepest, "listed": 4)
 _MAX_DIGITS = 19  # an integer's digits: 64-bit integers only
 _STRING = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"')  # a JSON string literal: brackets inside do not nest
 _NOT_BRACKETS = bytes(b for b in range(256) if b not in b"[]{}")
