@@ -72,3 +72,46 @@ def test_quote_cannot_be_closed_from_inside():
         text = raised("act", e)
     assert text.startswith("act() raised \"agent 'bo': X\": \"boom\" ("), text  # a crafted class name is quoted too
 
+
+
+BLAMES = '''
+from dgbench.api import AgentError
+from dgbench_agents.fixed import FixedAgent
+
+
+class Blames(FixedAgent):
+    def __init__(self, look_ahead: float, time_budget: float, how: str):
+        super().__init__(look_ahead, time_budget)
+        self.how = how
+
+    def reset(self, info):
+        if self.how == "reset":
+            raise AgentError("bo", "boom")
+
+    def act(self, obs):
+        if self.how == "agent_error":
+            raise AgentError("bo", "boom")
+        if self.how == "text":
+            raise RuntimeError("agent 'bo': boom")
+        return super().act(obs)
+'''
+
+
+@pytest.mark.parametrize("how", ["text", "agent_error", "reset"])
+def test_sandboxed_and_in_process_rows_name_the_agent_itself_and_agree(how, tmp_path):
+    from dgbench.isolation.host import prepare
+    from dgbench.plugins import prepare_agent
+    from dgbench.runner import LocalPool, RunSpec
+
+    path = tmp_path / "blames.py"
+    path.write_text(BLAMES)
+    params = {"look_ahead": 2.0, "time_budget": 0.2, "how": how}
+    errors = {}
+    for mode, make in (("sandbox", prepare), ("none", prepare_agent)):
+        spec = make(f"{path}:Blames", params)
+        (out,) = LocalPool(1).run(RunSpec("blocks_3_6", spec, agent_process=mode), [0])
+        errors[mode] = out.row.error or ""
+        call = "reset" if how == "reset" else "act"
+        assert out.row.outcome == "error" and errors[mode].startswith(f"agent '{spec.label}': {call}() raised "), (mode, errors[mode])
+        assert "\"agent 'bo': boom\"" in errors[mode], (mode, errors[mode])
+    assert errors["sandbox"] == errors["none"]

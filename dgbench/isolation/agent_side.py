@@ -20,7 +20,6 @@ import os
 import signal
 import socket
 import sys
-import traceback
 from pathlib import Path
 
 from ..api import (
@@ -35,6 +34,7 @@ from ..api import (
     ToolsUnavailable,
     sanitize,
 )
+from ..api.errors import raised
 from .confine import confine, die_with_parent
 from .wire import Channel, WireError
 
@@ -173,11 +173,8 @@ def _serve_episode(agent, name: str, channel: Channel) -> None:
             info: EpisodeInfo = message[1]
             try:
                 agent.reset(info)
-            except AgentError as e:
-                channel.send_json({"op": "agent_error", "agent": str(e.agent), "message": str(e.message)})
-                continue
             except BaseException as e:  # noqa: BLE001  (sys.exit and KeyboardInterrupt too)
-                channel.send_json({"op": "raised", "message": _raised("reset", e)})
+                channel.send_json(_raised(name, "reset", e))
                 continue
             channel.send_json({"op": "ok"})
             continue
@@ -188,11 +185,8 @@ def _serve_episode(agent, name: str, channel: Channel) -> None:
                           (False,) * (HISTORY - len(recent)) + (True,) * len(recent), tools)
         try:
             raw = agent.act(obs)
-        except AgentError as e:
-            channel.send_json({"op": "agent_error", "agent": str(e.agent), "message": str(e.message)})
-            continue
         except BaseException as e:  # noqa: BLE001
-            channel.send_json({"op": "raised", "message": _raised("act", e)})
+            channel.send_json(_raised(name, "act", e))
             continue
         finally:
             tools.open = False
@@ -213,10 +207,12 @@ def _close(agent) -> None:
             pass
 
 
-def _raised(call: str, e: BaseException) -> str:
-    """The in-process runner's wording (pipeline.episode._agent_error), so rows agree."""
-    tb = traceback.extract_tb(e.__traceback__)[-1]
-    return f"{call}() raised {type(e).__name__}: {e} ({tb.filename}:{tb.lineno})"
+def _raised(name: str, call: str, e: BaseException) -> dict:
+    """The in-process runner's wording (pipeline.episode._agent_error), so rows agree: an AgentError
+    naming this agent as it is, anything else (an AgentError naming another agent too) quoted."""
+    if isinstance(e, AgentError) and e.agent == name:
+        return {"op": "agent_error", "message": str(e.message)}
+    return {"op": "raised", "message": raised(call, e)}
 
 
 if __name__ == "__main__":

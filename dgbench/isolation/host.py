@@ -182,7 +182,7 @@ class _Started:
             raise
         if self.reply["op"] == "agent_error":
             self.close()
-            raise AgentError(text(self.reply, "agent", 200), text(self.reply, "message"))
+            raise AgentError(str(config["spec"]), text(self.reply, "message"))  # the host's name for it, never the one it sends
 
     def _first(self, deadline: float, spec: str) -> dict:
         """The next message, waiting at most until ``deadline`` and while the start-up CPU stays within
@@ -424,7 +424,7 @@ class RemoteAgent:
         if op == "raised":
             raise AgentError(self.name, text(reply, "message"))
         if op == "agent_error":
-            raise AgentError(text(reply, "agent", 200), text(reply, "message"))
+            raise AgentError(self.name, text(reply, "message"))  # the host's label, never the name the agent sends
         if call == "reset" and op != "ok":
             raise AgentError(self.name, f"reset(): '{op}' where 'ok' belongs")
         return reply
