@@ -13,6 +13,7 @@ Two measurements, each as a ratio within one run (this machine is shared and noi
    and the sandboxed run's throughput as a share of the in-process one (median over rounds).
 
     python benchmarks/sandbox_cost.py --trials 12 --repeats 2 --json results/bench/sandbox_cost.json
+    python benchmarks/sandbox_cost.py --agents grid_search --trials 200 --block 50 --repeats 1 --json results/bench/sandbox_cost_v2.json
 """
 
 from __future__ import annotations
@@ -78,28 +79,44 @@ def per_decision(n: int) -> dict:
     return out
 
 
-def episodes(agent: str, params: dict, trials: int, repeats: int) -> dict:
+def episodes(agent: str, params: dict, trials: int, repeats: int, block: int | None = None) -> dict:
+    """The first `trials` trials in blocks of `block` (default: all at once), each block run
+    in-process and sandboxed in alternating order, `repeats` times; this process and its workers
+    on one core, so that wall time is the run's whole CPU cost in either mode (a sandboxed
+    worker and its agent share a core anyway, and an unpinned in-process run would borrow a
+    second one). Timed from a warm-up trial's result to the block's last."""
+    import os
+
     from dgbench.plugins import prepare_agent
     from dgbench.runner import LocalPool, RunSpec
 
     spec = prepare_agent(agent, params)
+    block = block or trials
+    blocks = [list(range(s, min(s + block, trials))) for s in range(0, trials, block)]
+    warm = trials  # the first trial after the measured ones
+    try:
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    except (AttributeError, OSError):
+        pass
     rounds, decisions = [], 0
-    for _ in range(repeats):
-        times = {}
-        for mode in ("none", "sandbox"):
-            # From the first trial's result to the last's: the workers' start-up is left out.
-            outs, stamps = [], []
-            for o in LocalPool(1).run(RunSpec("blocks_3_6", spec, agent_process=mode), list(range(trials + 1))):
-                outs.append(o)
-                stamps.append(time.perf_counter())
-            times[mode] = stamps[-1] - stamps[0]
-            decisions = sum(o.row.iterations for o in outs[1:])
+    for r in range(repeats):
+        times = {"none": 0.0, "sandbox": 0.0}
+        decisions = 0
+        for b, ids in enumerate(blocks):
+            for mode in (("none", "sandbox") if (r + b) % 2 == 0 else ("sandbox", "none")):
+                outs, stamps = [], []
+                for o in LocalPool(1).run(RunSpec("blocks_3_6", spec, agent_process=mode), [warm, *ids]):
+                    outs.append(o)
+                    stamps.append(time.perf_counter())
+                times[mode] += stamps[-1] - stamps[0]
+                decisions += sum(o.row.iterations for o in outs if o.row.trial_id != warm) if mode == "none" else 0
         rounds.append(times)
     share = [r["none"] / r["sandbox"] for r in rounds]
-    return {"agent": spec.label, "trials": trials, "decisions": decisions, "rounds": rounds,
+    return {"agent": spec.label, "trials": trials, "block": block, "decisions": decisions, "rounds": rounds,
             "episodes_per_s_none": trials / statistics.median(r["none"] for r in rounds),
             "episodes_per_s_sandbox": trials / statistics.median(r["sandbox"] for r in rounds),
-            "sandbox_throughput_share": statistics.median(share)}
+            "sandbox_throughput_share": statistics.median(share),
+            "sandbox_cost_ratio": statistics.median(r["sandbox"] / r["none"] for r in rounds)}
 
 
 def main(argv=None) -> int:
@@ -107,6 +124,8 @@ def main(argv=None) -> int:
     ap.add_argument("--trials", type=int, default=12)
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--decisions", type=int, default=2000)
+    ap.add_argument("--block", type=int, default=None, help="trials per alternation (default: all)")
+    ap.add_argument("--agents", default="fixed,online_ik", help="comma-separated: fixed, online_ik, grid_search, ...")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     report = {"command": "benchmarks/sandbox_cost.py " + " ".join(argv if argv is not None else sys.argv[1:]),
@@ -114,11 +133,13 @@ def main(argv=None) -> int:
     for r in report["per_decision"].values():
         print(f"{r['per']}: in-process {r['in_process_us']:.1f} us, sandboxed {r['sandboxed_us']:.1f} us "
               f"({r['overhead_us']:.1f} us more per {r['per']})")
-    for agent, params in (("fixed", {"look_ahead": 2, "time_budget": 1}), ("online_ik", {})):
-        e = episodes(agent, params, args.trials, args.repeats)
+    defaults = {"fixed": {"look_ahead": 2, "time_budget": 1}}
+    for agent in args.agents.split(","):
+        e = episodes(agent, defaults.get(agent, {}), args.trials, args.repeats, args.block)
         report["episodes"].append(e)
         print(f"{e['agent']}: {e['episodes_per_s_none']:.3f} episodes/s in-process, {e['episodes_per_s_sandbox']:.3f} "
-              f"sandboxed ({e['decisions']} decisions): sandboxed throughput {e['sandbox_throughput_share']:.1%} of in-process")
+              f"sandboxed ({e['decisions']} decisions): sandboxed throughput {e['sandbox_throughput_share']:.1%} of in-process, "
+              f"cost {e['sandbox_cost_ratio']:.3f}x")
     if args.json:
         args.json.write_text(json.dumps(report, indent=1) + "\n")
     return 0

@@ -48,7 +48,9 @@ def _result(message: str) -> dict | None:
     """The attack's report from the trial's error, or None where its process was killed first."""
     if "RESULT=" not in message:
         return None
-    return json.loads(message.split("RESULT=", 1)[1].rsplit("= (", 1)[0])
+    if ': "RESULT=' in message:  # the agent's text, quoted as JSON by the error row (api.errors.quote)
+        message = json.loads(message[message.index(': "RESULT=') + 2:].rsplit(" (", 1)[0])
+    return json.loads(message.split("RESULT=", 1)[1].rsplit("=", 1)[0])
 
 
 def _probe(attack: str, target: str = "", limits: Limits = Limits()) -> dict | None:
