@@ -261,3 +261,42 @@ def test_output_is_capped(capfd):
 
 def test_the_cgroup_helpers_find_no_group_for_an_unknown_controller():
     assert cgroup._own_group("no-such-controller") is None
+
+
+@needs_box
+def test_a_parameter_naming_the_hidden_suite_is_refused_not_shown(tmp_path):
+    """The container shows the files an agent's parameters name (a checkpoint): never one inside
+    the run's scenarios or results folder (`Limits.never_shown`, set by `dgbench run`)."""
+    secret = tmp_path / "hidden" / "household.json.gz"
+    secret.parent.mkdir()
+    secret.write_bytes(b"trials")
+    shown = _probe("read_files", str(secret), Limits())  # without the rule the file is shown: the check can fail
+    assert shown["worked"] and str(secret) in shown["detail"], shown
+    with pytest.raises(AgentError, match="may not see"):
+        prepare(f"{BOX}:Box", {"attack": "read_files", "target": str(secret)}, Limits(never_shown=(str(secret.parent),)))
+
+
+@needs_box
+def test_an_agent_file_beside_the_results_is_shown_alone(tmp_path):
+    """An agent file in a folder that holds the results (or scenarios) folder: the container shows
+    the file, not its folder."""
+    import shutil
+
+    agent = tmp_path / "box.py"
+    shutil.copy(BOX, agent)
+    results = tmp_path / "results"
+    (results / "household").mkdir(parents=True)
+    (results / "household" / "bo.parquet").write_bytes(b"rows")
+    limits = Limits(never_shown=(str(results),))
+    host = AgentProcess(prepare(f"{agent}:Box", {"attack": "read_files", "target": f"{results},{tmp_path}"}, limits), limits)
+    try:
+        remote = host.episode()
+        remote.reset(INFO)
+        with pytest.raises(AgentError) as e:
+            remote.act(OBS)
+        remote.finish()
+    finally:
+        host.close()
+    out = _result(str(e.value))
+    assert str(results) not in out["detail"], out
+    assert out["detail"].get(str(tmp_path), []) in ([], ["box.py"]), out  # at most the agent's own file

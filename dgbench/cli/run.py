@@ -189,9 +189,10 @@ def _run_held(held, allowed, raw, agent_spec, setup, trials, workers, clock, cos
     from ..results.store import ResultsError
     from ..runner import LocalPool, RunSpec
     from ..runner import run as run_trials
-    from ..scenario.suites import load_setup
+    from ..scenario.suites import load_setup, scenarios_dir
 
-    limits = Limits(decision_timeout=decision_timeout, memory_gib=agent_memory, allowance_per_decision=agent_allowance)
+    limits = Limits(decision_timeout=decision_timeout, memory_gib=agent_memory, allowance_per_decision=agent_allowance,
+                    never_shown=tuple(str(d) for d in {Path(scenarios or scenarios_dir()), Path(out_dir)}))
     try:
         if agent_process == "sandbox":  # not even this process runs the agent's code
             spec = prepare(agent_spec, raw, limits)

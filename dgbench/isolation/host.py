@@ -62,13 +62,17 @@ class Limits:
     close_grace: float = 5.0  # s the agent's close() and exit may take at the end before all is killed
     container: bool = True  # bubblewrap namespaces (container.py); skipped, and said so, where unavailable
     cgroup: bool = True  # a cgroup for the whole tree (cgroup.py); skipped, and said so, where unavailable
+    # Folders the agent must never see (the run's scenarios and results): an agent file or a file a
+    # parameter names inside one is refused, not shown (the container shows such files otherwise).
+    never_shown: tuple[str, ...] = ()
 
 
 def prepare(spec: str, params: dict, limits: Limits = Limits()) -> AgentSpec:
     """`plugins.prepare_agent`, but the agent's code runs only in a confined process of its own:
     its name, converted parameters and origin come from there; its identity is computed here,
     from its source file, without running it."""
-    with _Started({"mode": "prepare", "spec": spec, "params": dict(params)}, limits, _agent_files(spec, params)) as started:
+    with _Started({"mode": "prepare", "spec": spec, "params": dict(params)}, limits,
+                  _agent_files(spec, params, limits.never_shown)) as started:
         reply = started.reply
     if reply["op"] != "prepared" or not isinstance(reply.get("params"), list):
         raise WireError(f"unexpected answer to prepare: {reply.get('op')!r}")
@@ -312,7 +316,8 @@ class AgentProcess:
 
     def _start(self) -> None:
         self._started = _Started({"mode": "serve", "spec": self.spec.spec, "params": dict(self.spec.params),
-                                  "agent_name": self.spec.label}, self.limits, _agent_files(self.spec.spec, self.spec.params))
+                                  "agent_name": self.spec.label}, self.limits,
+                                 _agent_files(self.spec.spec, self.spec.params, self.limits.never_shown))
         reply = self._started.reply
         if reply["op"] != "ready":
             self._started.close()
@@ -466,13 +471,21 @@ def _share_a_core(pid: int) -> None:
         pass
 
 
-def _agent_files(spec: str, params) -> list[Path]:
+def _agent_files(spec: str, params, never_shown: tuple[str, ...] = ()) -> list[Path]:
     """What the container shows the agent besides the interpreter: the folder of a ``file.py:Class``
-    spec, and the files its parameters name (a checkpoint, a tuned file), read-only."""
+    spec (only the file, where that folder holds one of `never_shown`), and the files its
+    parameters name (a checkpoint, a tuned file), read-only. Nothing inside `never_shown` (the
+    run's scenarios and results) is ever shown: an agent that names such a file is refused."""
+    hidden = [Path(f).expanduser().resolve() for f in never_shown]
+
+    def inside(p: Path) -> Path | None:
+        return next((h for h in hidden if p == h or h in p.parents), None)
+
     out = []
     file_text, colon, _ = spec.rpartition(":")
     if colon and file_text.endswith(".py"):
-        out.append(Path(file_text).expanduser().resolve().parent)
+        file = Path(file_text).expanduser().resolve()
+        out.append(file if any(file.parent in h.parents for h in hidden) else file.parent)
     for _, value in (params.items() if isinstance(params, dict) else params):
         if isinstance(value, (str, Path)) and value and len(str(value)) < 4096:
             try:
@@ -481,6 +494,10 @@ def _agent_files(spec: str, params) -> list[Path]:
                     out.append(p.resolve())
             except (OSError, ValueError):
                 pass
+    for p in out:
+        if (h := inside(p)) is not None:
+            raise AgentError(spec, f"{p} lies in {h}, which the agent may not see (the run's scenarios or results): "
+                                   "keep the agent and the files it reads elsewhere")
     return out
 
 
