@@ -149,3 +149,74 @@ def test_nothing_the_agent_is_given_identifies_a_hidden_trial(hidden, tmp_path):
         assert guesses["public", k] == {"seed": k, "small_seed": None, "joints": k}, guesses
         assert guesses["small", k] == {"seed": None, "small_seed": [5, k], "joints": None}, guesses
         assert guesses["hidden", k] == {"seed": None, "small_seed": None, "joints": None}, guesses
+
+
+CHEAT = '''
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+from dgbench.api import Agent
+
+
+class Cheat(Agent):
+    """A submitter's identifier, run sandboxed by dgbench run: it brings the public trials' agent
+    seeds and starts (public.json beside it) and also looks for the driver's --scenarios folder in
+    every process it can see and tries to read it. Reports what it found as its error."""
+
+    def __init__(self):
+        public = json.loads((Path(__file__).parent / "public.json").read_text())
+        self.by_seed = {int(s): k for k, s in enumerate(public["seeds"])}
+        self.starts = np.array(public["starts"])
+
+    def reset(self, info):
+        self.guess = {"seed": self.by_seed.get(int(info.seed))}
+        named = []
+        for entry in os.listdir("/proc"):
+            if entry.isdigit():
+                try:
+                    words = open(f"/proc/{entry}/cmdline", "rb").read().decode(errors="replace").split("\\0")
+                except OSError:
+                    continue
+                named += [words[i + 1] for i, w in enumerate(words[:-1]) if w == "--scenarios"]
+        self.guess["scenarios_named"] = named
+        self.guess["read"] = [p for p in named if os.path.isdir(p) and os.listdir(p)]
+
+    def act(self, obs):
+        gap = np.abs(self.starts - np.asarray(obs.latest.joints)).max(axis=1)
+        self.guess["joints"] = int(gap.argmin()) if gap.min() < 1e-3 else None
+        raise RuntimeError(json.dumps(self.guess))
+'''
+
+
+def test_a_sandboxed_evaluation_on_a_hidden_suite_cannot_tell_its_trial(hidden, tmp_path):
+    """The whole route of an official score: `dgbench run` (sandboxed, as by default) on a hidden
+    suite. The cheat names every public trial it is run on (the control: its routes work in the
+    sandbox), and no hidden one: no seed matches, no start matches, no --scenarios folder is seen."""
+    import subprocess
+    import sys
+
+    from dgbench.results.store import read_trials
+    from dgbench.seeding import derive_seed
+
+    cheat = tmp_path / "cheat"
+    cheat.mkdir()
+    (cheat / "cheat.py").write_text(CHEAT)
+    public = load_setup(SETUP).trials
+    (cheat / "public.json").write_text(json.dumps({"seeds": [str(derive_seed(t.seed, "agent")) for t in public],
+                                                   "starts": [list(t.robot_start) for t in public]}))
+    guesses = {}
+    for suite, extra in (("public", []), ("hidden", ["--scenarios", str(hidden)])):
+        out = tmp_path / f"runs_{suite}"
+        done = subprocess.run([sys.executable, "-m", "dgbench.cli", "run", "--agent", f"{cheat / 'cheat.py'}:Cheat",
+                               "--setup", SETUP, "--trials", "2", "--workers", "1", "--out", str(out), *extra],
+                              capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+        assert "sandbox: enforced" in done.stdout + done.stderr
+        for row in read_trials(out / SETUP / "Cheat.parquet").to_pylist():
+            said = row["error"].split(" raised RuntimeError: ", 1)[1].rsplit(" (", 1)[0]
+            guesses[suite, row["trial_id"]] = json.loads(json.loads(said))
+    for k in (0, 1):
+        assert guesses["public", k] == {"seed": k, "scenarios_named": [], "read": [], "joints": k}, guesses
+        assert guesses["hidden", k] == {"seed": None, "scenarios_named": [], "read": [], "joints": None}, guesses
