@@ -110,7 +110,7 @@ def test_the_hidden_suite_results_and_home_are_not_in_the_agents_view(tmp_path):
     secret.parent.mkdir()
     secret.write_bytes(b"trials")
     targets = [str(secret), str(REPO / "scenarios"), str(REPO / "results"), "/root", os.path.expanduser("~"),
-               "/work/main/scenarios/household.json.gz", "/etc/passwd"]
+               str(REPO / "scenarios" / "household.json.gz"), "/etc/passwd"]
     here = [t for t in targets if os.path.exists(t)]
     assert str(secret) in here and str(REPO / "scenarios") in here  # readable out here: the check can fail
     out = _probe("read_files", ",".join(here))
