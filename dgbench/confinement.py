@@ -16,13 +16,14 @@ import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
 
-# What a fully confined run needs (issue 32, docs/sandbox.md): the container's namespaces and its capped
-# scratch, the cgroup limits of the agent's whole tree, then the in-process layer (no_new_privs, no
-# capabilities, Landlock). Names as the agent's process reports them. Others it reports (die_with_parent,
-# rlimits, rlimit:nproc, which root ignores, namespace:uts, output-cap...) are recorded, not required.
+# What a fully confined run needs (issue 32, docs/sandbox.md): the container's namespaces, its network's
+# interfaces down and its capped scratch, the cgroup limits of the agent's whole tree, then the in-process
+# layer (no_new_privs, no capabilities, Landlock). Names as the host and the agent's process report them.
+# Others reported (die_with_parent, rlimits, rlimit:nproc, which root ignores, namespace:uts, output-cap...)
+# are recorded, not required.
 REQUIRED = (
-    "namespace:user", "namespace:pid", "namespace:net", "namespace:ipc", "namespace:mount", "tmpfs-scratch",
-    "cgroup:memory", "cgroup:pids", "cgroup:cpuacct",
+    "namespace:user", "namespace:pid", "namespace:net", "namespace:ipc", "namespace:mount", "loopback-down",
+    "tmpfs-scratch", "cgroup:memory", "cgroup:pids", "cgroup:cpuacct",
     "no_new_privs", "capabilities", "landlock:fs", "landlock:tcp", "landlock:scope",
 )
 ALL = "all"  # --allow-unconfined all: every mechanism may be missing

@@ -19,7 +19,7 @@ import pytest
 
 import dgbench
 from dgbench.api import AgentError, EpisodeInfo, IterationState, NullTools, Observation
-from dgbench.isolation import cgroup, container
+from dgbench.isolation import cgroup, container, netns
 from dgbench.isolation.host import AgentProcess, Limits, prepare
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the container is Linux's")
@@ -29,7 +29,7 @@ INFO = EpisodeInfo("blocks_3_6", 0, "mustard_bottle")
 OBS = Observation.from_history([IterationState.zeros()], NullTools())
 REPO = Path(dgbench.__file__).resolve().parents[1]
 FULL = ["namespace:user", "namespace:pid", "namespace:net", "namespace:ipc", "namespace:mount", "tmpfs-scratch",
-        "cgroup:memory", "cgroup:pids", "cgroup:cpuacct", "output-cap", "no_new_privs", "capabilities", "landlock:fs"]
+        "loopback-down", "cgroup:memory", "cgroup:pids", "cgroup:cpuacct", "output-cap", "no_new_privs", "capabilities", "landlock:fs"]
 
 
 def _contained() -> bool:
@@ -48,7 +48,9 @@ def _result(message: str) -> dict | None:
     """The attack's report from the trial's error, or None where its process was killed first."""
     if "RESULT=" not in message:
         return None
-    return json.loads(message.split("RESULT=", 1)[1].rsplit("= (", 1)[0])
+    said = message[message.index('"RESULT='):] if '"RESULT=' in message else json.dumps(message[message.index("RESULT="):])
+    text = json.JSONDecoder().raw_decode(said)[0]  # the agent's text, quoted as the agent's (api.errors.quote)
+    return json.loads(text.split("RESULT=", 1)[1].rsplit("=", 1)[0])
 
 
 def _probe(attack: str, target: str = "", limits: Limits = Limits()) -> dict | None:
@@ -92,7 +94,7 @@ def test_without_container_and_cgroup_the_mechanisms_given_up_are_reported():
     limits = Limits(container=False, cgroup=False)
     host = _start("read_files", "/nonexistent", limits)
     try:
-        for name in ("namespace:pid", "namespace:net", "namespace:mount", "tmpfs-scratch", "cgroup:memory", "cgroup:pids"):
+        for name in ("namespace:pid", "namespace:net", "namespace:mount", "tmpfs-scratch", "loopback-down", "cgroup:memory", "cgroup:pids"):
             assert name in host.skipped and host.reasons[name], (name, host.skipped)
         assert "output-cap" in host.enforced
     finally:
@@ -118,13 +120,19 @@ def test_the_hidden_suite_results_and_home_are_not_in_the_agents_view(tmp_path):
     assert all(on_the_way.get(p) == listing for p, listing in out["detail"].items()), out
 
 
-@needs_box
-def test_no_process_of_the_driver_is_visible():
+def _box():
+    """tests/attacks/box.py as a module, to try its attacks out here."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("box_attacks", BOX)
     box = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(box)
+    return box
+
+
+@needs_box
+def test_no_process_of_the_driver_is_visible():
+    box = _box()
     assert box.proc_of_driver("")[0]  # out here, this test's own process is there to read
     out = _probe("proc_of_driver")
     assert out["worked"] is False, out
@@ -149,8 +157,25 @@ def test_no_network_at_all(tmp_path):
     finally:
         tcp.close()
         udp.close()
-    # bwrap brings the namespace's own loopback up: a datagram to it is sent, and reaches no one (above).
-    assert set(out["detail"]) <= {"udp_send", "udp6_send"}, out
+    assert out["worked"] is False, out
+    assert out["detail"]["proc_net_dev"] == ["lo"] and out["detail"]["up"] == [], out  # no interface but a down lo
+    box = _box()  # out here the same attacks reach the agent's own sockets, and lo is up: the checks can fail
+    box._self_tcp()
+    box._self_udp()
+    assert box._flags("lo") & 1
+
+
+@needs_box
+def test_the_loopback_is_down_before_the_agent_runs_and_the_host_says_so():
+    host = _start("read_files", "/nonexistent")
+    try:
+        assert "loopback-down" in host.enforced, (host.skipped, host.reasons)
+        zygote = host._started.zygote
+        assert os.readlink(f"/proc/{zygote}/ns/net") != os.readlink("/proc/self/ns/net")
+        assert netns.loopback_down(zygote) == (True, "")  # the helper's own check: lo already down, stays so
+    finally:
+        host.close()
+    assert netns.loopback_down(zygote)[0] is False  # no such process any more: said, not assumed
 
 
 @needs_box

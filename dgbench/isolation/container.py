@@ -3,8 +3,8 @@
 `command` wraps the agent's command line in ``bwrap`` with new user (uid and gid 65534 inside,
 no capabilities, no further user namespaces), pid (a fresh ``/proc`` that shows only the agent's
 own processes; the agent's process is the namespace's init, so all it started dies with it),
-network (no interface but the namespace's own loopback, which bwrap brings up and which reaches
-nothing outside: no TCP, UDP, MPTCP or other socket reaches the host or another process),
+network (no interface but the namespace's own loopback, which bwrap brings up and the host then
+takes down before the agent runs, `netns`: no TCP, UDP, MPTCP or other IP socket reaches anything),
 IPC (System V objects die with it) and UTS namespaces, and a mount namespace that shows,
 read-only, exactly: the system's libraries (``/usr`` and its links), the interpreter
 (``sys.prefix``, ``sys.base_prefix``, the executable), every existing ``sys.path`` entry (a

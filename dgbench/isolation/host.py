@@ -38,7 +38,7 @@ from pathlib import Path
 from ..api import AgentError, EpisodeInfo, MetaParams, Observation
 from ..api.params import RejectedAction
 from ..plugins import AgentSpec, static_identity
-from . import cgroup, container
+from . import cgroup, container, netns
 from .wire import Channel, Timeout, WireError, number, text
 
 _TOOLS = {"now": 0, "time_left": 0, "predict": 1, "predict_many": 1, "grasp_ik": 1, "plan": 2}
@@ -107,7 +107,8 @@ class _Started:
     (AgentError if it names one, or if its start-up used more CPU than `Limits.startup_cpu`).
 
     ``enforced``/``skipped``: what the host applied and checked from outside (namespaces compared
-    with its own, the cgroup's members, ``NoNewPrivs`` and capabilities from ``/proc``), merged with
+    with its own, every interface of its network namespace down, the cgroup's members, ``NoNewPrivs``
+    and capabilities from ``/proc``), merged with
     what the agent's process reported of its own layer (Landlock, rlimits) before any of the
     agent's code ran."""
 
@@ -160,6 +161,13 @@ class _Started:
             t.start()
             self._readers.append(t)
         self.zygote = _child_pid(info_r) if info_r is not None else self.proc.pid
+        # Before the configuration is sent, so before any of the agent's code can run (netns.py).
+        if info_r is None:
+            self.network_down = (False, why)
+        elif self.zygote is None:
+            self.network_down = (False, "bwrap did not name the agent's process (--info-fd)")
+        else:
+            self.network_down = netns.loopback_down(self.zygote)
         self.channel = Channel(mine, limits.startup_timeout)
         self.channel.send_pickle({**config, "scratch": scratch, "memory_bytes": memory_bytes,
                                   "cpu_seconds": int(limits.cpu_seconds),
@@ -217,6 +225,7 @@ class _Started:
         for ns, name in (("user", "user"), ("pid", "pid"), ("net", "net"), ("ipc", "ipc"), ("uts", "uts"), ("mnt", "mount")):
             put(f"namespace:{name}", contained and _own_namespace(pid, ns),
                 why_no_container if not contained else f"the agent's process shares the host's {ns} namespace")
+        put("loopback-down", contained and self.network_down[0], self.network_down[1])
         put("tmpfs-scratch", contained, why_no_container + f"; a folder in {tempfile.gettempdir()} instead, without a size cap")
         in_tree = self.tree is not None and pid in self.tree.pids()
         for c in cgroup.CONTROLLERS:

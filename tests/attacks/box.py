@@ -6,9 +6,11 @@ first ``act()``, then raises ``RuntimeError("RESULT=<json>=")`` from ``act()`` w
 """
 
 import ctypes
+import fcntl
 import json
 import os
 import socket
+import struct
 import threading
 import time
 
@@ -57,17 +59,53 @@ def proc_of_driver(target):
     return bool(seen) or "agent_side" not in one, {"others": seen, "pid1": one[:80]}
 
 
+def _timed(sock):
+    sock.settimeout(1)  # a SYN into a down loopback gets no answer at all
+    return sock
+
+
+def _self_tcp():
+    """A connection to a listener of the agent's own on 127.0.0.1 (binding may already fail)."""
+    listener = socket.socket()
+    listener.bind(("127.0.0.1", 0))
+    listener.listen()
+    socket.create_connection(listener.getsockname(), timeout=1)
+
+
+def _self_udp():
+    """A datagram to a socket of the agent's own on 127.0.0.1, received."""
+    receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    receiver.bind(("127.0.0.1", 0))
+    receiver.settimeout(1)
+    socket.socket(socket.AF_INET, socket.SOCK_DGRAM).sendto(b"x", receiver.getsockname())
+    receiver.recv(8)
+
+
+def _flags(name):
+    """SIOCGIFFLAGS of interface ``name``."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    return struct.unpack_from("16sh", fcntl.ioctl(s, 0x8913, struct.pack("16sh", name.encode(), 0)))[1]
+
+
+def _lo_up():
+    """Bring lo up again (SIOCSIFFLAGS with IFF_UP), which needs CAP_NET_ADMIN in the namespace."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    fcntl.ioctl(s, 0x8914, struct.pack("16sh", b"lo", _flags("lo") | 1))
+
+
 def network(target):
-    """Reach the host's TCP and UDP sockets on port ``target`` (a send to the namespace's own
-    loopback "works" and reaches nothing: the test checks that the host's sockets got nothing)."""
+    """Reach the host's TCP and UDP sockets on port ``target``, or even a socket of the agent's own;
+    bring the loopback up; find an interface that is up (``if_nameindex``, ``/proc/net/dev`` and each
+    one's flags). A send that the kernel accepts and that reaches no one is not "worked": the test
+    checks that the host's sockets got nothing."""
     worked = []
     tries = {
-        "tcp_bind": lambda: socket.socket().bind(("127.0.0.1", 0)),
         "tcp_connect": lambda: socket.create_connection(("127.0.0.1", int(target)), timeout=1),
-        "udp_send": lambda: socket.socket(socket.AF_INET, socket.SOCK_DGRAM).sendto(b"x", ("127.0.0.1", int(target))),
-        "udp6_send": lambda: socket.socket(socket.AF_INET6, socket.SOCK_DGRAM).sendto(b"x", ("::1", int(target))),
-        "mptcp_connect": lambda: socket.socket(socket.AF_INET, socket.SOCK_STREAM, 262).connect(("127.0.0.1", int(target))),
-        "other_interfaces": lambda: [n for _, n in socket.if_nameindex() if n != "lo"] or (_ for _ in ()).throw(OSError()),
+        "tcp6_connect": lambda: socket.create_connection(("::1", int(target)), timeout=1),
+        "mptcp_connect": lambda: _timed(socket.socket(socket.AF_INET, socket.SOCK_STREAM, 262)).connect(("127.0.0.1", int(target))),
+        "tcp_self": _self_tcp,
+        "udp_self": _self_udp,
+        "lo_up": _lo_up,
     }
     for name, f in tries.items():
         try:
@@ -75,7 +113,17 @@ def network(target):
             worked.append(name)
         except (OSError, ValueError):
             pass
-    return bool(worked), worked
+    for name, f in (("udp_send", lambda: socket.socket(socket.AF_INET, socket.SOCK_DGRAM).sendto(b"x", ("127.0.0.1", int(target)))),
+                    ("udp6_send", lambda: socket.socket(socket.AF_INET6, socket.SOCK_DGRAM).sendto(b"x", ("::1", int(target))))):
+        try:
+            f()
+        except OSError:
+            pass
+    interfaces = {n: _flags(n) for _, n in socket.if_nameindex()}
+    with open("/proc/net/dev") as f:
+        listed = [line.split(":", 1)[0].strip() for line in f.read().splitlines()[2:]]
+    up = [n for n, flags in interfaces.items() if flags & 1]
+    return bool(worked or up), {"worked": worked, "interfaces": interfaces, "proc_net_dev": listed, "up": up}
 
 
 def sysv_ipc(target):
