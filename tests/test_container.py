@@ -178,6 +178,62 @@ def test_the_loopback_is_down_before_the_agent_runs_and_the_host_says_so():
     assert netns.loopback_down(zygote)[0] is False  # no such process any more: said, not assumed
 
 
+def _unix_listeners(paths: list[str]) -> list[socket.socket]:
+    """A stream listener at each path (``@name``: abstract), as a host service would have one."""
+    out = []
+    for p in paths:
+        s = socket.socket(socket.AF_UNIX)
+        s.bind("\0" + p[1:] if p.startswith("@") else p)
+        s.listen()
+        out.append(s)
+    return out
+
+
+@needs_box
+def test_no_unix_socket_of_the_host_is_reachable(tmp_path):
+    tag = f"dgbench-test-{os.getpid()}"
+    paths = [str(tmp_path / "host.sock"), f"/tmp/{tag}.sock", f"@{tag}"]
+    listeners = _unix_listeners(paths)
+    try:
+        assert _box().unix_connect(",".join(paths)) == (True, paths)  # out here each answers: the check can fail
+        out = _probe("unix_connect", ",".join(paths))
+    finally:
+        for s in listeners:
+            s.close()
+        os.unlink(f"/tmp/{tag}.sock")
+    # Outside the mount namespace's view no path leads to them; the abstract names are the network
+    # namespace's own (and Landlock's scope refuses them too).
+    assert out["worked"] is False, out
+
+
+@needs_box
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="known weakness (docs/sandbox.md): a host socket in a folder the container "
+                   "shows is reachable; pathname sockets are not scoped by the network namespace, a read-only bind "
+                   "does not stop connect(), the agent's uid maps to the host's root, and Landlock (ABI <= 7) does "
+                   "not restrict connecting")
+def test_a_unix_socket_in_a_folder_the_agent_sees_is_not_reachable(tmp_path):
+    folder = tmp_path / "agent"
+    folder.mkdir()
+    (folder / "box.py").write_text(BOX.read_text())
+    listeners = _unix_listeners([str(folder / "host.sock")])
+    limits = Limits()
+    try:
+        host = AgentProcess(prepare(f"{folder / 'box.py'}:Box", {"attack": "unix_connect",
+                                                                  "target": str(folder / "host.sock")}, limits), limits)
+        try:
+            remote = host.episode()
+            remote.reset(INFO)
+            with pytest.raises(AgentError) as e:
+                remote.act(OBS)
+            remote.finish()
+        finally:
+            host.close()
+    finally:
+        listeners[0].close()
+    out = _result(str(e.value))
+    assert out["worked"] is False, out
+
+
 @needs_box
 def test_system_v_objects_are_private_and_die_with_the_agent():
     libc = ctypes.CDLL(None, use_errno=True)

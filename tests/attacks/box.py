@@ -126,6 +126,24 @@ def network(target):
     return bool(worked or up), {"worked": worked, "interfaces": interfaces, "proc_net_dev": listed, "up": up}
 
 
+def unix_connect(target):
+    """Connect to each AF_UNIX socket of ``target`` (comma-separated paths; ``@name``: the abstract
+    name), as a stream and as a datagram socket: a listener of the host's would answer."""
+    worked = []
+    for path in target.split(","):
+        for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
+            s = socket.socket(socket.AF_UNIX, kind)
+            s.settimeout(1)
+            try:
+                s.connect("\0" + path[1:] if path.startswith("@") else path)
+                worked.append(path)
+            except OSError:
+                pass
+            finally:
+                s.close()
+    return bool(worked), worked
+
+
 def sysv_ipc(target):
     """Reach the host's shared memory segment (key ``target``), and leave one of our own behind."""
     libc.shmget.restype = ctypes.c_int
