@@ -23,7 +23,7 @@ from dataclasses import dataclass, field, replace
 # are recorded, not required.
 REQUIRED = (
     "namespace:user", "namespace:pid", "namespace:net", "namespace:ipc", "namespace:mount", "loopback-down",
-    "tmpfs-scratch", "cgroup:memory", "cgroup:pids", "cgroup:cpuacct",
+    "tmpfs-scratch", "cgroup:memory", "cgroup:pids", "cgroup:cpuacct", "seccomp:unix-sockets",
     "no_new_privs", "capabilities", "landlock:fs", "landlock:tcp", "landlock:scope",
 )
 ALL = "all"  # --allow-unconfined all: every mechanism may be missing

@@ -207,11 +207,9 @@ def test_no_unix_socket_of_the_host_is_reachable(tmp_path):
 
 
 @needs_box
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="known weakness (docs/sandbox.md): a host socket in a folder the container "
-                   "shows is reachable; pathname sockets are not scoped by the network namespace, a read-only bind "
-                   "does not stop connect(), the agent's uid maps to the host's root, and Landlock (ABI <= 7) does "
-                   "not restrict connecting")
 def test_a_unix_socket_in_a_folder_the_agent_sees_is_not_reachable(tmp_path):
+    """A pathname socket is not scoped by the network namespace and a read-only bind does not stop
+    connect(): the seccomp filter refuses socket(AF_UNIX) (seccomp:unix-sockets)."""
     folder = tmp_path / "agent"
     folder.mkdir()
     (folder / "box.py").write_text(BOX.read_text())

@@ -113,6 +113,45 @@ def _minimal(paths: list[Path]) -> list[Path]:
     return sorted(out)
 
 
+
+
+# A seccomp filter (classic BPF, loaded by bwrap's --seccomp) that refuses socket(AF_UNIX, ...):
+# a pathname socket is not scoped by the network namespace, a read-only bind does not stop
+# connect(), and Landlock (ABI <= 7) has no rule for it, so a host socket in a folder the container
+# shows would be reachable. The agent's process needs none: its sockets come from the host. Also
+# refused: io_uring (whose operations bypass seccomp's syscall view), the x32 ABI and any other
+# architecture's syscalls (i386 socketcall), which would reach socket() by another number.
+_AUDIT_ARCH_X86_64, _X32_BIT = 0xC000003E, 0x40000000
+_NR_SOCKET, _NR_IO_URING_SETUP = 41, 425
+_AF_UNIX, _EACCES, _ENOSYS = 1, 13, 38
+_LD_ABS, _JEQ, _JGE, _RET = 0x20, 0x15, 0x35, 0x06
+_ALLOW, _ERRNO = 0x7FFF0000, 0x00050000
+_UNIX_SOCKET_FILTER = (  # (code, jump if true, jump if false, k); jumps count from the next instruction
+    (_LD_ABS, 0, 0, 4),                      # 0: the syscall's architecture
+    (_JEQ, 1, 0, _AUDIT_ARCH_X86_64),        # 1: x86-64: on to 3
+    (_RET, 0, 0, _ERRNO | _ENOSYS),          # 2: another architecture's syscall
+    (_LD_ABS, 0, 0, 0),                      # 3: the syscall's number
+    (_JGE, 6, 0, _X32_BIT),                  # 4: the x32 ABI: refused (11)
+    (_JEQ, 2, 0, _NR_SOCKET),                # 5: socket(): look at its domain (8)
+    (_JEQ, 4, 0, _NR_IO_URING_SETUP),        # 6: io_uring_setup(): refused (11)
+    (_RET, 0, 0, _ALLOW),                    # 7
+    (_LD_ABS, 0, 0, 16),                     # 8: socket()'s first argument (its low 32 bits)
+    (_JEQ, 1, 0, _AF_UNIX),                  # 9: AF_UNIX: refused (11)
+    (_RET, 0, 0, _ALLOW),                    # 10
+    (_RET, 0, 0, _ERRNO | _EACCES),          # 11
+)
+
+
+def seccomp_program() -> bytes | None:
+    """The filter above as bwrap reads it (struct sock_filter[]), or None off x86-64 Linux."""
+    import platform
+    import struct
+
+    if not (sys.platform.startswith("linux") and platform.machine() == "x86_64"):
+        return None
+    return b"".join(struct.pack("=HBBI", *ins) for ins in _UNIX_SOCKET_FILTER)
+
+
 @functools.cache
 def works(binary: str) -> bool:
     """Whether ``binary`` can make the namespaces here (once per process: unprivileged user namespaces
@@ -125,9 +164,10 @@ def works(binary: str) -> bool:
 
 
 def command(inner: list[str], agent_files: list[Path], scratch_bytes: int, binary: str,
-            info_fd: int | None = None) -> list[str]:
+            info_fd: int | None = None, seccomp_fd: int | None = None) -> list[str]:
     """``bwrap ... -- inner``: ``inner`` run in the container described above (``info_fd``: where
-    bwrap writes the host pid of the agent's process)."""
+    bwrap writes the host pid of the agent's process; ``seccomp_fd``: a file holding
+    `seccomp_program`, which bwrap loads before it starts ``inner``)."""
     binds, links = views(agent_files)
     cwd = Path.cwd()
     argv = [binary, *(["--info-fd", str(info_fd)] if info_fd is not None else []), "--unshare-user", "--uid", str(UID), "--gid", str(GID), "--disable-userns",
@@ -142,6 +182,8 @@ def command(inner: list[str], agent_files: list[Path], scratch_bytes: int, binar
     if not any(_within(cwd, b) for b in binds):
         argv += ["--dir", str(cwd)]  # an empty folder, so that relative paths resolve as outside
     argv += ["--chdir", str(cwd), "--remount-ro", "/", "--clearenv"]
+    if seccomp_fd is not None:
+        argv += ["--seccomp", str(seccomp_fd)]
     env = {"PATH": "/usr/local/bin:/usr/bin:/bin", "TMPDIR": SCRATCH, "HOME": SCRATCH, "LANG": "C.UTF-8"}
     if os.environ.get("PYTHONPATH"):
         env["PYTHONPATH"] = os.environ["PYTHONPATH"]

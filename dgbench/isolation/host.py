@@ -138,12 +138,19 @@ class _Started:
         mine, theirs = socket.socketpair()
         inner = [sys.executable, "-m", "dgbench.isolation.agent_side", str(theirs.fileno())]
         fds = [theirs.fileno()]
-        info_r = None
+        info_r = seccomp_fd = None
         if binary is not None:
             scratch = container.SCRATCH
             info_r, info_w = os.pipe()
             fds.append(info_w)
-            argv = container.command(inner, list(agent_files), limits.scratch_mib << 20, binary, info_fd=info_w)
+            program = container.seccomp_program()
+            if program is not None:
+                seccomp_fd = os.memfd_create("dgbench-seccomp", 0)
+                os.write(seccomp_fd, program)
+                os.lseek(seccomp_fd, 0, os.SEEK_SET)
+                fds.append(seccomp_fd)
+            argv = container.command(inner, list(agent_files), limits.scratch_mib << 20, binary, info_fd=info_w,
+                                     seccomp_fd=seccomp_fd)
         else:
             self.scratch_dir = Path(tempfile.mkdtemp(prefix="dgbench-agent-"))
             scratch, argv = str(self.scratch_dir), inner
@@ -158,6 +165,8 @@ class _Started:
         finally:
             if info_r is not None:
                 os.close(info_w)
+            if seccomp_fd is not None:
+                os.close(seccomp_fd)
         theirs.close()
         budget = _OutputBudget(limits.output_bytes, self.label)
         for pipe in (self.proc.stdout, self.proc.stderr):
@@ -236,6 +245,8 @@ class _Started:
             put(f"cgroup:{c}", in_tree, why_no_cgroup + ": RLIMIT_NPROC and the CPU of its processes found in /proc instead")
         put("output-cap", True)
         status = _status(pid)
+        put("seccomp:unix-sockets", contained and status.get("Seccomp") == "2",
+            why_no_container if not contained else "no seccomp filter on the agent's process (x86-64 only)")
         put("no_new_privs", status.get("NoNewPrivs") == "1", "the agent's process has no_new_privs unset")
         put("capabilities", all(int(status.get(k, "1"), 16) == 0 for k in ("CapEff", "CapPrm", "CapBnd")),
             "the agent's process holds capabilities")
