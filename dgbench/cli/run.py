@@ -141,7 +141,7 @@ def _warn_numerics() -> None:
 @click.option("--decision-timeout", type=click.FloatRange(min=0.1), default=Limits.decision_timeout, show_default=True,
               help="Wall-clock seconds a sandboxed agent may take to answer reset() or act() before its trial ends in an error.")
 @click.option("--agent-memory", type=click.FloatRange(min=0.25), default=Limits.memory_gib, show_default=True,
-              help="GiB of address space of a sandboxed agent's process.")
+              help="GiB of memory for a sandboxed agent's whole process tree (its cgroup; also each process's address space).")
 @click.option("--agent-allowance", type=click.FloatRange(min=0.001), default=Limits.allowance_per_decision, show_default=True,
               help="Seconds per decision (CPU, or wall time to answer) a sandboxed agent may use on average over an "
                    f"episode, plus {Limits.allowance_start:g} s, past which its trial ends in an error: the virtual clock "
