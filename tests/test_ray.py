@@ -19,6 +19,7 @@ def _rows(folder, label):
     return read_trials(path).to_pylist(), read_iterations(path).to_pylist()
 
 
+@pytest.mark.slow  # end to end, minutes of the fast subset's budget: `python -m pytest -m slow`
 def test_ray_gives_the_local_rows_and_resumes_a_local_run(tmp_path):
     import ray
     from click.testing import CliRunner

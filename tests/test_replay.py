@@ -23,6 +23,7 @@ def stored(tmp_path_factory):
     return Path(out) / SETUP / f"{spec.agent_label}.parquet"
 
 
+@pytest.mark.slow  # end to end, minutes of the fast subset's budget: `python -m pytest -m slow`
 def test_a_replay_renders_every_other_frame_of_the_stored_trial(stored, tmp_path):
     row = pq.read_table(stored).to_pylist()[0]
     result = replay(stored, 0, tmp_path / "e.gif", ReplayOptions(160, 120, every=2, stills=4))

@@ -182,6 +182,7 @@ def quick_suite(tmp_path_factory):
     return folder
 
 
+@pytest.mark.slow  # end to end, minutes of the fast subset's budget: `python -m pytest -m slow`
 def test_tiny_grid_writes_parquet_heatmaps_and_a_best_pair_the_agent_reads_and_resumes(quick_suite, tmp_path):
     spec = GridSpec(SETUP, values=2, trials=1, scenarios_dir=str(quick_suite))
     seen = []
@@ -215,6 +216,7 @@ def test_tiny_grid_writes_parquet_heatmaps_and_a_best_pair_the_agent_reads_and_r
 # ---------------------------------------------------------------- BO
 
 
+@pytest.mark.slow  # end to end, minutes of the fast subset's budget: `python -m pytest -m slow`
 def test_bo_runs_resumes_by_replay_and_extends(quick_suite, tmp_path):
     from dgbench.tuning.bo import HISTORY_FILE, BOSpec, HistoryError, run_bo
     from dgbench.tuning.bo import command as bo_command
@@ -251,6 +253,7 @@ def test_recorded_paths_are_relative_to_the_working_directory(tmp_path, monkeypa
     assert shown_path("/elsewhere/grid.parquet") == "/elsewhere/grid.parquet"
 
 
+@pytest.mark.slow  # end to end, minutes of the fast subset's budget: `python -m pytest -m slow`
 def test_smac_proposals_do_not_depend_on_this_processs_hash_seed(tmp_path):
     """SMAC's search iterates over sets: its proposals changed with PYTHONHASHSEED until it ran
     in a child interpreter with a fixed one. Two parents with different hash seeds must agree."""
