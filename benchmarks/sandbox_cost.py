@@ -14,6 +14,7 @@ Two measurements, each as a ratio within one run (this machine is shared and noi
 
     python benchmarks/sandbox_cost.py --trials 12 --repeats 2 --json results/bench/sandbox_cost.json
     python benchmarks/sandbox_cost.py --agents grid_search --trials 200 --block 50 --repeats 1 --json results/bench/sandbox_cost_v2.json
+    python benchmarks/sandbox_cost.py --agents "" --startups 8 --decisions 200 --json results/bench/sandbox_startup.json
 """
 
 from __future__ import annotations
@@ -79,6 +80,22 @@ def per_decision(n: int) -> dict:
     return out
 
 
+def startups(n: int) -> dict:
+    """What a sandboxed `dgbench run` pays once before its trials (`runner.probe_sandbox`) and each
+    worker once: an agent process of ``fixed`` started (container, cgroup, loopback down, the agent
+    built) and closed, wall seconds, median of ``n``."""
+    from dgbench.isolation.host import AgentProcess
+    from dgbench.plugins import prepare_agent
+
+    spec = prepare_agent("fixed", {"look_ahead": 2, "time_budget": 1})
+    times = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        AgentProcess(spec).close()
+        times.append(time.perf_counter() - t0)
+    return {"agent": spec.label, "n": n, "median_s": statistics.median(times), "min_s": min(times), "max_s": max(times)}
+
+
 def episodes(agent: str, params: dict, trials: int, repeats: int, block: int | None = None) -> dict:
     """The first `trials` trials in blocks of `block` (default: all at once), each block run
     in-process and sandboxed in alternating order, `repeats` times; this process and its workers
@@ -126,6 +143,7 @@ def main(argv=None) -> int:
     ap.add_argument("--decisions", type=int, default=2000)
     ap.add_argument("--block", type=int, default=None, help="trials per alternation (default: all)")
     ap.add_argument("--agents", default="fixed,online_ik", help="comma-separated: fixed, online_ik, grid_search, ...")
+    ap.add_argument("--startups", type=int, default=0, help="agent process start-ups to time (0: none)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     report = {"command": "benchmarks/sandbox_cost.py " + " ".join(argv if argv is not None else sys.argv[1:]),
@@ -133,8 +151,12 @@ def main(argv=None) -> int:
     for r in report["per_decision"].values():
         print(f"{r['per']}: in-process {r['in_process_us']:.1f} us, sandboxed {r['sandboxed_us']:.1f} us "
               f"({r['overhead_us']:.1f} us more per {r['per']})")
+    if args.startups:
+        s = report["startup"] = startups(args.startups)
+        print(f"agent process start and close ({s['agent']}): median {s['median_s']:.3f} s of {s['n']} "
+              f"[{s['min_s']:.3f}, {s['max_s']:.3f}]")
     defaults = {"fixed": {"look_ahead": 2, "time_budget": 1}}
-    for agent in args.agents.split(","):
+    for agent in filter(None, args.agents.split(",")):
         e = episodes(agent, defaults.get(agent, {}), args.trials, args.repeats, args.block)
         report["episodes"].append(e)
         print(f"{e['agent']}: {e['episodes_per_s_none']:.3f} episodes/s in-process, {e['episodes_per_s_sandbox']:.3f} "

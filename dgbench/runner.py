@@ -219,8 +219,7 @@ def _forked(episode: Callable[..., TrialOutput], trial_id: int, *args) -> TrialO
         if w.host is not None:
             agent.finish()  # the episode's agent child, and anything it started in its group
     # As the agent's process reports it now (`episode` restarts a process that died).
-    return replace(out, sandbox=Sandbox.in_process() if w.host is None else
-                   Sandbox.of(w.host.enforced, w.host.skipped, getattr(w.host, "reasons", None)))
+    return replace(out, sandbox=Sandbox.in_process() if w.host is None else _sandbox_of(w.host))
 
 
 def _fork_episode(w: _Worker, episode: Callable[..., TrialOutput], trial_id: int, agent, *args) -> TrialOutput:
@@ -543,9 +542,14 @@ def probe_sandbox(spec: RunSpec) -> Sandbox:
         return Sandbox.in_process()
     process = AgentProcess(spec.agent, spec.limits)
     try:
-        return Sandbox.of(process.enforced, process.skipped, getattr(process, "reasons", None))
+        return _sandbox_of(process)
     finally:
         process.close()
+
+
+def _sandbox_of(process: AgentProcess) -> Sandbox:
+    """What the host found in force on an agent process (`AgentProcess.enforced`, `.skipped`, `.reasons`)."""
+    return Sandbox.of(process.enforced, process.skipped, process.reasons)
 
 
 def _with_sandbox(meta: RunMeta, sandbox: Sandbox | None) -> RunMeta:

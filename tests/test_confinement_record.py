@@ -37,7 +37,7 @@ def fake_process(enforced, skipped):
 
         def __init__(self, spec, limits):
             Fake.started += 1
-            self.enforced, self.skipped = list(enforced), list(skipped)
+            self.enforced, self.skipped, self.reasons = list(enforced), list(skipped), {}
 
         def close(self):
             pass

@@ -53,8 +53,8 @@ def _result(message: str) -> dict | None:
     return json.loads(text.split("RESULT=", 1)[1].rsplit("=", 1)[0])
 
 
-def _probe(attack: str, target: str = "", limits: Limits = Limits()) -> dict | None:
-    host = _start(attack, target, limits)
+def first_act(host: AgentProcess) -> dict | None:
+    """One episode of an attack agent: reset, then the act() that raises its report; the host closed."""
     try:
         remote = host.episode()
         remote.reset(INFO)
@@ -64,6 +64,10 @@ def _probe(attack: str, target: str = "", limits: Limits = Limits()) -> dict | N
     finally:
         host.close()
     return _result(str(e.value))
+
+
+def _probe(attack: str, target: str = "", limits: Limits = Limits()) -> dict | None:
+    return first_act(_start(attack, target, limits))
 
 
 def _named(comm: str) -> list[int]:
@@ -216,19 +220,10 @@ def test_a_unix_socket_in_a_folder_the_agent_sees_is_not_reachable(tmp_path):
     listeners = _unix_listeners([str(folder / "host.sock")])
     limits = Limits()
     try:
-        host = AgentProcess(prepare(f"{folder / 'box.py'}:Box", {"attack": "unix_connect",
-                                                                  "target": str(folder / "host.sock")}, limits), limits)
-        try:
-            remote = host.episode()
-            remote.reset(INFO)
-            with pytest.raises(AgentError) as e:
-                remote.act(OBS)
-            remote.finish()
-        finally:
-            host.close()
+        out = first_act(AgentProcess(prepare(f"{folder / 'box.py'}:Box", {"attack": "unix_connect",
+                                                                        "target": str(folder / "host.sock")}, limits), limits))
     finally:
         listeners[0].close()
-    out = _result(str(e.value))
     assert out["worked"] is False, out
 
 
@@ -365,15 +360,7 @@ def test_an_agent_file_beside_the_results_is_shown_alone(tmp_path):
     (results / "household").mkdir(parents=True)
     (results / "household" / "bo.parquet").write_bytes(b"rows")
     limits = Limits(never_shown=(str(results),))
-    host = AgentProcess(prepare(f"{agent}:Box", {"attack": "read_files", "target": f"{results},{tmp_path}"}, limits), limits)
-    try:
-        remote = host.episode()
-        remote.reset(INFO)
-        with pytest.raises(AgentError) as e:
-            remote.act(OBS)
-        remote.finish()
-    finally:
-        host.close()
-    out = _result(str(e.value))
+    out = first_act(AgentProcess(prepare(f"{agent}:Box", {"attack": "read_files", "target": f"{results},{tmp_path}"}, limits),
+                                 limits))
     assert str(results) not in out["detail"], out
     assert out["detail"].get(str(tmp_path), []) in ([], ["box.py"]), out  # at most the agent's own file

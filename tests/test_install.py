@@ -70,16 +70,12 @@ def _wheel_files(dist: Path) -> set[str]:
         return {n for n in z.namelist() if ".dist-info/" not in n}
 
 
-def _tracked(pattern: str) -> set[str]:
-    """The repository's files that git tracks (a stray untracked file must not decide the test)."""
-    out = subprocess.run(["git", "ls-files", pattern], cwd=REPO, capture_output=True, text=True, check=True).stdout
-    return set(out.split())
-
-
 def test_the_wheel_holds_every_module_the_data_and_the_suites(tmp_path):
     """Every module under dgbench/ and agents/ (as dgbench_agents), every shipped data file and
     every frozen suite (into dgbench/suites/): a forgotten subpackage fails here, not at a user's
     import. The sdist builds the same wheel as the source tree."""
+    from test_repository import tracked as _tracked
+
     from_sdist = _wheel_files(_build(tmp_path / "a"))  # `build` makes the sdist, then the wheel from it
     expected = {f for f in _tracked("dgbench") if f.endswith(".py") or f.startswith("dgbench/data/")}
     expected |= {"dgbench_agents/" + f.removeprefix("agents/") for f in _tracked("agents") if f.endswith(".py")}

@@ -9,31 +9,19 @@ from pathlib import Path
 
 import pytest
 
-from dgbench.api import AgentError, EpisodeInfo, IterationState, NullTools, Observation
 from dgbench.isolation.host import AgentProcess, Limits, prepare
 
 REFUSED = Path(__file__).parent / "attacks" / "refused.py"
-INFO = EpisodeInfo("blocks_3_6", 0, "mustard_bottle")
-OBS = Observation.from_history([IterationState.zeros()], NullTools())
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux") or os.geteuid() != 0,
                                 reason="the sandbox's kernel mechanisms: Linux, as root (CI runs as root)")
 
 
 def _inside(attack: str) -> dict:
-    limits = Limits()
-    host = AgentProcess(prepare(f"{REFUSED}:Refused", {"attack": attack, "target": str(os.getpid())}, limits), limits)
-    try:
-        remote = host.episode()
-        remote.reset(INFO)
-        with pytest.raises(AgentError) as e:
-            remote.act(OBS)
-        remote.finish()
-    finally:
-        host.close()
-    from test_container import _result
+    from test_container import first_act
 
-    return _result(str(e.value))
+    limits = Limits()
+    return first_act(AgentProcess(prepare(f"{REFUSED}:Refused", {"attack": attack, "target": str(os.getpid())}, limits), limits))
 
 
 def _outside(attack: str, target: int):

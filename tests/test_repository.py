@@ -7,18 +7,22 @@ REPO = Path(__file__).resolve().parents[1]
 MAX_BYTES = 5 * 1024 * 1024  # a larger result goes elsewhere (an archive, a release asset), not into every clone
 
 
+def tracked(*paths: str) -> list[str]:
+    """The repository's files that git tracks, under ``paths`` (a stray untracked file must decide no test)."""
+    out = subprocess.run(["git", "ls-files", "-z", "--", *paths], cwd=REPO, capture_output=True, check=True).stdout
+    return list(filter(None, out.decode().split("\0")))
+
+
 def test_no_tracked_file_is_over_5_mb():
-    files = subprocess.run(["git", "ls-files", "-z"], cwd=REPO, capture_output=True, check=True).stdout.split(b"\0")
-    sizes = {f.decode(): (REPO / f.decode()).stat().st_size for f in files if f and (REPO / f.decode()).is_file()}
+    sizes = {f: (REPO / f).stat().st_size for f in tracked() if (REPO / f).is_file()}
     assert len(sizes) > 100  # git saw the repository
     big = {f: s for f, s in sizes.items() if s > MAX_BYTES}
     assert not big, f"tracked files over 5 MB: {big}"
 
 
 def _tracked_text(*paths: str) -> dict[str, str]:
-    out = subprocess.run(["git", "ls-files", "-z", "--", *paths], cwd=REPO, capture_output=True, check=True).stdout
     texts = {}
-    for name in filter(None, out.decode().split("\0")):
+    for name in tracked(*paths):
         data = (REPO / name).read_bytes() if (REPO / name).is_file() else b""
         if b"\0" not in data[:8192]:  # text files only (parquet and images hold no paths a reader sees)
             texts[name] = data.decode("utf-8", errors="replace")

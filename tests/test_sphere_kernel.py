@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dgbench.calibration.near_contact import HOME, bisect_change, near_obstacles
 from dgbench.collision.planning_scene import PlanningScene
 from dgbench.collision.sphere_kernel import COLLIDING, FREE, UNDECIDED
 from dgbench.kinematics import JOINT_UPPER
@@ -101,14 +102,11 @@ def test_certificates_agree_with_the_old_answers(frozen, case):
 
 def _generate(scene: PlanningScene, rng, n: int) -> np.ndarray:
     """About 4 n configurations of the scene, as float32 within the joint limits."""
-    from test_broad_phase import _near_obstacles
-
     bp = scene.broad_phase
     verdict = lambda q: bp.classify(np.asarray(q, dtype=float))  # noqa: E731
-    home = np.array([0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0])
     random = np.concatenate([rng.uniform(-math.pi, math.pi, (n // 2, 6)),
-                             np.clip(home + rng.normal(0.0, 0.6, (n - n // 2, 6)), -math.pi, math.pi)])
-    near = _near_obstacles(scene, scene.obstacles, rng, n)
+                             np.clip(HOME + rng.normal(0.0, 0.6, (n - n // 2, 6)), -math.pi, math.pi)])
+    near = near_obstacles(scene, scene.obstacles, rng, n)
     pool = np.concatenate([random, near])
     seeds = pool[np.array([verdict(q) for q in pool]) != FREE]
     perturbed = seeds[rng.integers(len(seeds), size=n)] + rng.normal(0.0, 1.0, (n, 6)) * rng.choice([1e-3, 1e-2, 0.05], (n, 1))
@@ -118,13 +116,7 @@ def _generate(scene: PlanningScene, rng, n: int) -> np.ndarray:
         ts = np.linspace(0.0, 1.0, 16)
         answers = [verdict(a + t * (b - a)) for t in ts]
         for i in np.flatnonzero(np.diff(answers)):
-            lo, hi = ts[i], ts[i + 1]
-            for _ in range(20):
-                mid = 0.5 * (lo + hi)
-                if verdict(a + mid * (b - a)) == answers[i]:
-                    lo = mid
-                else:
-                    hi = mid
+            lo, hi = bisect_change(verdict, a, b, ts[i], ts[i + 1], answers[i], 20)
             step = (b - a) / max(np.abs(b - a).max(), 1e-9)
             boundary += [a + lo * (b - a), a + hi * (b - a)]
             boundary += [a + lo * (b - a) + d * step for d in (-0.003, -0.001, 0.001, 0.003)]
@@ -157,13 +149,7 @@ def _answers_extra(scene: PlanningScene, qs: np.ndarray, rng, n: int) -> np.ndar
         b = a + rng.normal(0.0, 0.02, 6)
         if scene.is_valid(a) == scene.is_valid(b):
             continue
-        lo, hi = 0.0, 1.0
-        for _ in range(22):
-            mid = 0.5 * (lo + hi)
-            if scene.is_valid(a + mid * (b - a)) == scene.is_valid(a):
-                lo = mid
-            else:
-                hi = mid
+        lo, hi = bisect_change(scene.is_valid, a, b, 0.0, 1.0, scene.is_valid(a), 22)
         boundary += [a + lo * (b - a), a + hi * (b - a)]
     return np.clip(np.concatenate([perturbed, np.array(boundary[: n - m])]), -3.1415, 3.1415).astype(np.float32)
 

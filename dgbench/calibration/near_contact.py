@@ -44,6 +44,18 @@ def _random_rotation(rng) -> np.ndarray:
     return np.array(p.getMatrixFromQuaternion((q / np.linalg.norm(q)).tolist())).reshape(3, 3)
 
 
+def bisect_change(answer, a: np.ndarray, b: np.ndarray, lo: float, hi: float, at_lo, iterations: int) -> tuple[float, float]:
+    """[lo, hi] halved ``iterations`` times around where ``answer(a + t (b - a))`` stops being
+    ``at_lo`` (its answer at ``lo``)."""
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        if answer(a + mid * (b - a)) == at_lo:
+            lo = mid
+        else:
+            hi = mid
+    return lo, hi
+
+
 def near_contacts(scene: PlanningScene, qs: np.ndarray, rng, n_edges: int) -> np.ndarray:
     """Configurations within 1e-4 rad of where the old path's answer changes along edges
     between random pairs of qs (contacts with obstacles, the arm itself, the ground), and
@@ -57,13 +69,7 @@ def near_contacts(scene: PlanningScene, qs: np.ndarray, rng, n_edges: int) -> np
         ts = np.linspace(0.0, 1.0, 12)
         answers = [valid(a + t * (b - a)) for t in ts]
         for i in np.flatnonzero(np.diff(answers)):
-            lo, hi = ts[i], ts[i + 1]
-            for _ in range(14):
-                mid = 0.5 * (lo + hi)
-                if valid(a + mid * (b - a)) == answers[i]:
-                    lo = mid
-                else:
-                    hi = mid
+            lo, hi = bisect_change(valid, a, b, ts[i], ts[i + 1], answers[i], 14)
             out += [a + lo * (b - a), a + hi * (b - a)]
             step = (b - a) / max(np.abs(b - a).max(), 1e-9)  # 1 rad on the joint that moves most
             out += [np.clip(a + lo * (b - a) + d * step, -math.pi, math.pi) for d in (-0.05, -0.02, -0.01, -0.005, -0.002, 0.002, 0.005, 0.01, 0.02, 0.05)]

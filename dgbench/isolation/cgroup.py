@@ -98,12 +98,6 @@ class Tree:
                 pass
         return sorted(pids)
 
-    def memory_failures(self) -> int:
-        try:
-            return int((self.dirs["memory"] / "memory.failcnt").read_text())
-        except (OSError, ValueError, KeyError):
-            return 0
-
     def kill(self, timeout: float = 5.0) -> bool:
         """SIGKILLs every process in the groups until none is left (pids.max bounds a fork race);
         True when they are empty."""
@@ -203,13 +197,18 @@ def _pid_ns(pid: int) -> str | None:
         return None
 
 
+def status(pid: int | None) -> dict[str, str]:
+    """The fields of ``/proc/<pid>/status`` (empty where the process is gone)."""
+    try:
+        lines = Path(f"/proc/{pid}/status").read_text().splitlines()
+    except OSError:
+        return {}
+    return {k: v.strip() for k, _, v in (line.partition(":") for line in lines)}
+
+
 def inner_pid(host_pid: int) -> tuple[int, int] | None:
     """(pid in its innermost pid namespace, parent's host pid) of a host pid (``NSpid``, ``PPid``)."""
-    try:
-        status = Path(f"/proc/{host_pid}/status").read_text()
-    except OSError:
-        return None
-    fields = dict(line.split(":", 1) for line in status.splitlines() if ":" in line)
+    fields = status(host_pid)
     try:
         return int(fields["NSpid"].split()[-1]), int(fields["PPid"])
     except (KeyError, ValueError, IndexError):

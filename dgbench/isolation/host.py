@@ -244,7 +244,7 @@ class _Started:
         for c in cgroup.CONTROLLERS:
             put(f"cgroup:{c}", in_tree, why_no_cgroup + ": RLIMIT_NPROC and the CPU of its processes found in /proc instead")
         put("output-cap", True)
-        status = _status(pid)
+        status = cgroup.status(pid)
         put("seccomp:unix-sockets", contained and status.get("Seccomp") == "2",
             why_no_container if not contained else "no seccomp filter on the agent's process (x86-64 only)")
         put("no_new_privs", status.get("NoNewPrivs") == "1", "the agent's process has no_new_privs unset")
@@ -385,13 +385,13 @@ class AgentProcess:
 class RemoteAgent:
     """One episode's agent in its child process; ``reset``/``act`` as an in-process agent's."""
 
-    def __init__(self, name: str, channel: Channel, pid: int, limits: Limits, meter=None):
+    def __init__(self, name: str, channel: Channel, pid: int, limits: Limits, meter: cgroup.Tree | cgroup.SessionTree):
         self.name, self.channel, self.pid, self.limits = name, channel, pid, limits
         self.decisions = 0
         self.own_seconds = 0.0  # wall time spent waiting for the agent's answers (not in tools)
         # The CPU of the agent's whole tree (`cgroup`), counted from the episode's opening on.
         self.meter = meter
-        self.cpu0 = meter.cpu_seconds() if meter is not None else 0.0
+        self.cpu0 = meter.cpu_seconds()
 
     def reset(self, info: EpisodeInfo) -> None:
         self._send(("reset", info), "reset")
@@ -470,7 +470,7 @@ class RemoteAgent:
             return ("raise", (type(e).__name__, str(e)))
 
     def _check_cpu(self) -> None:
-        cpu = self.meter.cpu_seconds() - self.cpu0 if self.meter is not None else _cpu_seconds(self.pid) or 0.0
+        cpu = self.meter.cpu_seconds() - self.cpu0
         allowed = self.limits.allowance_start + self.limits.allowance_per_decision * self.decisions
         if max(cpu, self.own_seconds) > allowed:
             raise AgentError(self.name, f"used {cpu:.2f} CPU s and {self.own_seconds:.2f} s to answer in {self.decisions} "
@@ -552,22 +552,6 @@ def _own_namespace(pid: int | None, ns: str) -> bool:
         return pid is not None and os.readlink(f"/proc/{pid}/ns/{ns}") != os.readlink(f"/proc/self/ns/{ns}")
     except OSError:
         return False
-
-
-def _status(pid: int | None) -> dict[str, str]:
-    try:
-        lines = Path(f"/proc/{pid}/status").read_text().splitlines()
-    except OSError:
-        return {}
-    return {k: v.strip() for k, _, v in (line.partition(":") for line in lines)}
-
-
-def _cpu_seconds(pid: int) -> float | None:
-    """utime + stime + the reaped children's, from the kernel (field 14..17 of /proc/<pid>/stat)."""
-    fields = cgroup.stat(pid)
-    if not fields:
-        return None
-    return sum(int(v) for v in fields[11:15]) / cgroup.CLK_TCK
 
 
 def _kill_group(pid: int) -> None:
